@@ -19,8 +19,6 @@ setup(
         (f"share/{PACKAGE}/config", sorted(glob("config/*.yaml"))),
         (f"share/{PACKAGE}/bags", sorted(glob("bags/**/*", recursive=True))),
     ],
-    package_data={PACKAGE: ["config/*.yaml"]},
-    include_package_data=True,
     install_requires=["setuptools", "numpy", "scipy", "pyyaml", "trimesh", "mcap", "numba"],
     zip_safe=True,
     maintainer="deform_sim_ros developers",

@@ -1,0 +1,418 @@
+"""Compiled (numba) kernels for the hot path: force accumulation, explicit integration, colliders.
+
+Flat arrays in, flat arrays out (Ten Minute Physics style); every component is switched by a flag
+so that a scene pays only for what it lists. Equations are documented in the modules named after
+them (:mod:`.mass_spring`, :mod:`.navier`, :mod:`.contact`, :mod:`.constraints`,
+:mod:`.integrators`); this file holds their compiled loops. Compilation is cached on disk
+(``cache=True``) so start-up after the first run is short.
+
+Layout of the parameter vector ``prm`` (float64) and flag vector ``flg`` (int64) is given by the
+``P_*`` and ``F_*`` constants below.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# --- prm indices -----------------------------------------------------------------------------
+P_G = 0            # gravity vector g (3), m/s²
+P_WIND = 3         # wind velocity w (3), m/s
+P_CA = 6           # quadratic drag coefficient C_a, kg/m  (paper eq. 8)
+P_C = 7            # mass-proportional viscous damping c, 1/s
+P_PROBE = 8        # probe centre (3), m
+P_PR = 11          # probe radius, m
+P_KC = 12          # contact stiffness (pressure per penetration depth), N/m³
+P_POLE_EPS = 13    # pole tolerance ε (m)
+P_POLE_K = 14      # pole normal coefficient k (−restitution)
+P_POLE_B = 15      # pole tangential coefficient β
+P_POLE_X = 16      # pole axis position x, y (2), m
+P_FLOOR_Z = 18     # floor height, m
+P_FLOOR_K = 19     # floor normal coefficient (−restitution)
+P_FLOOR_B = 20     # floor tangential coefficient
+P_MU = 21          # Lamé μ, Pa
+P_LM = 22          # λ + μ, Pa
+P_DMAX = 23        # divergence bound on |x − X|, m
+P_LREST = 24       # longest rest edge of a face, m
+P_DISP = 25        # largest |x − X| after the last step, m (kept by the step kernel)
+P_SIZE = 26
+
+# --- flg indices -----------------------------------------------------------------------------
+F_SPRINGS, F_NAVIER, F_GRAVITY, F_DRAG, F_PROBE, F_POLE, F_FLOOR, F_CLOSED, F_DAMP = range(9)
+F_SIZE = 9
+
+# --- integrator codes ------------------------------------------------------------------------
+M_FORWARD, M_SYMPLECTIC, M_RK4 = 0, 1, 2
+
+# --- status codes ----------------------------------------------------------------------------
+S_OK, S_NONFINITE, S_UNBOUNDED = 0, 1, 2
+
+
+# Reassociation and FMA contraction for the stencil sums; no finite-math assumptions, so NaN and
+# Inf still propagate to :func:`check_state`.
+FAST = {"nsz", "arcp", "contract", "afn", "reassoc"}
+
+
+@njit(cache=True, nogil=True)
+def _closest_on_triangle(p0, p1, p2, p2x, p2y, p2z):
+    """Closest point on triangle (a, b, c) to point p (Ericson, RTCD §5.1.5).
+
+    Arguments are a, b, c as 3-arrays and p as scalars. Returns barycentric (u, v, w) of the
+    closest point q = u·a + v·b + w·c.
+    """
+    abx, aby, abz = p1[0] - p0[0], p1[1] - p0[1], p1[2] - p0[2]
+    acx, acy, acz = p2[0] - p0[0], p2[1] - p0[1], p2[2] - p0[2]
+    apx, apy, apz = p2x - p0[0], p2y - p0[1], p2z - p0[2]
+    d1 = abx * apx + aby * apy + abz * apz
+    d2 = acx * apx + acy * apy + acz * apz
+    if d1 <= 0.0 and d2 <= 0.0:
+        return 1.0, 0.0, 0.0
+    bpx, bpy, bpz = p2x - p1[0], p2y - p1[1], p2z - p1[2]
+    d3 = abx * bpx + aby * bpy + abz * bpz
+    d4 = acx * bpx + acy * bpy + acz * bpz
+    if d3 >= 0.0 and d4 <= d3:
+        return 0.0, 1.0, 0.0
+    vc = d1 * d4 - d3 * d2
+    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
+        t = d1 / (d1 - d3)
+        return 1.0 - t, t, 0.0
+    cpx, cpy, cpz = p2x - p2[0], p2y - p2[1], p2z - p2[2]
+    d5 = abx * cpx + aby * cpy + abz * cpz
+    d6 = acx * cpx + acy * cpy + acz * cpz
+    if d6 >= 0.0 and d5 <= d6:
+        return 0.0, 0.0, 1.0
+    vb = d5 * d2 - d1 * d6
+    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
+        t = d2 / (d2 - d6)
+        return 1.0 - t, 0.0, t
+    va = d3 * d6 - d5 * d4
+    if va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
+        t = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        return 0.0, 1.0 - t, t
+    denom = 1.0 / (va + vb + vc)
+    vv = vb * denom
+    ww = vc * denom
+    return 1.0 - vv - ww, vv, ww
+
+
+@njit(cache=True, nogil=True)
+def contact_forces(x, f, faces, prm, closed, probe_out):
+    """Spherical probe against the body's faces (see :mod:`.contact` for the model).
+
+    Adds the penalty force to ``f`` (N) and writes the force the body exerts on the probe into
+    ``probe_out`` (N). Returns the number of faces in contact.
+    """
+    cx, cy, cz = prm[P_PROBE], prm[P_PROBE + 1], prm[P_PROBE + 2]
+    r = prm[P_PR]
+    kc = prm[P_KC]
+    probe_out[0] = 0.0
+    probe_out[1] = 0.0
+    probe_out[2] = 0.0
+    n_contact = 0
+    # Broad phase: a face can touch the tool only if one of its vertices lies within
+    # r + (its longest edge) of the centre; edges are at most L_rest + 2·max|x − X| long.
+    reach = r + prm[P_LREST] + 2.0 * prm[P_DISP]
+    reach2 = reach * reach
+    n = x.shape[0]
+    near = np.empty(n, dtype=np.bool_)
+    any_near = False
+    for i in range(n):
+        d2 = (x[i, 0] - cx) ** 2 + (x[i, 1] - cy) ** 2 + (x[i, 2] - cz) ** 2
+        near[i] = d2 <= reach2
+        any_near |= near[i]
+    if not any_near:
+        return 0
+    for t in range(faces.shape[0]):
+        ia, ib, ic = faces[t, 0], faces[t, 1], faces[t, 2]
+        if not (near[ia] or near[ib] or near[ic]):
+            continue
+        a = x[ia]
+        b = x[ib]
+        c = x[ic]
+        u, v, w = _closest_on_triangle(a, b, c, cx, cy, cz)
+        qx = u * a[0] + v * b[0] + w * c[0]
+        qy = u * a[1] + v * b[1] + w * c[1]
+        qz = u * a[2] + v * b[2] + w * c[2]
+        dx, dy, dz = qx - cx, qy - cy, qz - cz
+        delta = math.sqrt(dx * dx + dy * dy + dz * dz)
+        # face normal and area
+        e1x, e1y, e1z = b[0] - a[0], b[1] - a[1], b[2] - a[2]
+        e2x, e2y, e2z = c[0] - a[0], c[1] - a[1], c[2] - a[2]
+        nx = e1y * e2z - e1z * e2y
+        ny = e1z * e2x - e1x * e2z
+        nz = e1x * e2y - e1y * e2x
+        n2 = math.sqrt(nx * nx + ny * ny + nz * nz)
+        if n2 <= 0.0:
+            continue
+        area = 0.5 * n2
+        nx /= n2
+        ny /= n2
+        nz /= n2
+        inside = closed and (dx * nx + dy * ny + dz * nz) > 0.0   # (q − c)·n > 0: centre behind face
+        if inside:
+            depth = r + delta
+            px, py, pz = -nx, -ny, -nz
+        else:
+            if delta >= r:
+                continue
+            depth = r - delta
+            if delta > 1e-12 * r:
+                px, py, pz = dx / delta, dy / delta, dz / delta
+            else:
+                px, py, pz = -nx, -ny, -nz
+        mag = kc * depth * area
+        fx, fy, fz = mag * px, mag * py, mag * pz
+        f[ia, 0] += u * fx
+        f[ia, 1] += u * fy
+        f[ia, 2] += u * fz
+        f[ib, 0] += v * fx
+        f[ib, 1] += v * fy
+        f[ib, 2] += v * fz
+        f[ic, 0] += w * fx
+        f[ic, 1] += w * fy
+        f[ic, 2] += w * fz
+        probe_out[0] -= fx
+        probe_out[1] -= fy
+        probe_out[2] -= fz
+        n_contact += 1
+    return n_contact
+
+
+@njit(cache=True, nogil=True, fastmath=FAST)
+def spring_forces(x, v, f, sp_idx, sp_par):
+    """Paper eqs. 4–5 for every spring: F1 = −[k(|x|−l) + β(v_r·x)/|x|]·x/|x|, F2 = −F1."""
+    for s in range(sp_idx.shape[0]):
+        i, j = sp_idx[s, 0], sp_idx[s, 1]
+        dx = x[i, 0] - x[j, 0]
+        dy = x[i, 1] - x[j, 1]
+        dz = x[i, 2] - x[j, 2]
+        length = math.sqrt(dx * dx + dy * dy + dz * dz)
+        if length < 1e-12:
+            continue  # coincident particles: direction undefined, no force (never NaN)
+        dvx = v[i, 0] - v[j, 0]
+        dvy = v[i, 1] - v[j, 1]
+        dvz = v[i, 2] - v[j, 2]
+        mag = -(sp_par[s, 1] * (length - sp_par[s, 0]) + sp_par[s, 2] * (dvx * dx + dvy * dy + dvz * dz) / length) / length
+        f[i, 0] += mag * dx
+        f[i, 1] += mag * dy
+        f[i, 2] += mag * dz
+        f[j, 0] -= mag * dx
+        f[j, 1] -= mag * dy
+        f[j, 2] -= mag * dz
+
+
+@njit(cache=True, nogil=True, fastmath=FAST)
+def navier_forces(x, f, X, nv_ptr, nv_idx, nv_w, nv_u, mu, lm):
+    """Paper eqs. 1–3 with the restoring sign, as forces f_i = V_i·(μ Δd + (λ+μ) ∇(∇·d))_i.
+
+    ``nv_w[k] = V_i · 2 / (Σ_j l_ij · l_ij)`` for the k-th neighbour j of i (m²),
+    ``nv_u[k] = u_ij``, d = x − X; f += (N).
+    """
+    n = x.shape[0]
+    d = np.empty_like(x)
+    for i in range(n):
+        d[i, 0] = x[i, 0] - X[i, 0]
+        d[i, 1] = x[i, 1] - X[i, 1]
+        d[i, 2] = x[i, 2] - X[i, 2]
+    for i in range(n):
+        d0, d1, d2 = d[i, 0], d[i, 1], d[i, 2]
+        fx = 0.0
+        fy = 0.0
+        fz = 0.0
+        for k in range(nv_ptr[i], nv_ptr[i + 1]):
+            j = nv_idx[k]
+            ddx = d[j, 0] - d0
+            ddy = d[j, 1] - d1
+            ddz = d[j, 2] - d2
+            ux, uy, uz = nv_u[k, 0], nv_u[k, 1], nv_u[k, 2]
+            proj = lm * (ddx * ux + ddy * uy + ddz * uz)
+            w = nv_w[k]
+            fx += w * (mu * ddx + proj * ux)
+            fy += w * (mu * ddy + proj * uy)
+            fz += w * (mu * ddz + proj * uz)
+        f[i, 0] += fx
+        f[i, 1] += fy
+        f[i, 2] += fz
+
+
+@njit(cache=True, nogil=True)
+def total_forces(x, v, f, X, mass, sp_idx, sp_par, nv_ptr, nv_idx, nv_w, nv_u, faces, prm, flg, probe_out):
+    """f ← Σ of the scene's force components at state (x, v) (paper eq. 6). N."""
+    n = x.shape[0]
+    gx, gy, gz = prm[P_G], prm[P_G + 1], prm[P_G + 2]
+    use_g = flg[F_GRAVITY] != 0
+    use_drag = flg[F_DRAG] != 0
+    use_damp = flg[F_DAMP] != 0
+    c = prm[P_C]
+    ca = prm[P_CA]
+    wx, wy, wz = prm[P_WIND], prm[P_WIND + 1], prm[P_WIND + 2]
+    for i in range(n):
+        fx = 0.0
+        fy = 0.0
+        fz = 0.0
+        m = mass[i]
+        if use_g:                                   # paper eq. 7: F_g = m g
+            fx += m * gx
+            fy += m * gy
+            fz += m * gz
+        if use_damp:                                # viscous −c m v (attenuation, Fig. 3)
+            fx -= c * m * v[i, 0]
+            fy -= c * m * v[i, 1]
+            fz -= c * m * v[i, 2]
+        if use_drag:                                # paper eq. 8 on v − w: −C_a |v−w| (v−w)
+            rx, ry, rz = v[i, 0] - wx, v[i, 1] - wy, v[i, 2] - wz
+            s = math.sqrt(rx * rx + ry * ry + rz * rz)
+            fx -= ca * s * rx
+            fy -= ca * s * ry
+            fz -= ca * s * rz
+        f[i, 0] = fx
+        f[i, 1] = fy
+        f[i, 2] = fz
+    if flg[F_SPRINGS] != 0:
+        spring_forces(x, v, f, sp_idx, sp_par)
+    if flg[F_NAVIER] != 0:
+        navier_forces(x, f, X, nv_ptr, nv_idx, nv_w, nv_u, prm[P_MU], prm[P_LM])
+    if flg[F_PROBE] != 0:
+        contact_forces(x, f, faces, prm, flg[F_CLOSED] != 0, probe_out)
+    else:
+        probe_out[0] = 0.0
+        probe_out[1] = 0.0
+        probe_out[2] = 0.0
+
+
+@njit(cache=True, nogil=True)
+def apply_colliders(x, v, inv_mass, prm, flg):
+    """Pole (paper eqs. 12–14, plus projection back to the surface) and floor plane."""
+    n = x.shape[0]
+    if flg[F_POLE] != 0:
+        eps = prm[P_POLE_EPS]
+        kn = prm[P_POLE_K]
+        bt = prm[P_POLE_B]
+        ax, ay = prm[P_POLE_X], prm[P_POLE_X + 1]
+        for i in range(n):
+            if inv_mass[i] == 0.0:
+                continue
+            ox = x[i, 0] - ax
+            oy = x[i, 1] - ay
+            dist = math.sqrt(ox * ox + oy * oy)
+            if dist >= eps:
+                continue
+            if dist > 1e-12:
+                nx, ny = ox / dist, oy / dist
+            else:
+                nx, ny = 1.0, 0.0
+            vn = v[i, 0] * nx + v[i, 1] * ny
+            if vn < 0.0:                                  # approaching: v ← k v_n + β v_t
+                vtx, vty, vtz = v[i, 0] - vn * nx, v[i, 1] - vn * ny, v[i, 2]
+                v[i, 0] = kn * vn * nx + bt * vtx
+                v[i, 1] = kn * vn * ny + bt * vty
+                v[i, 2] = bt * vtz
+            x[i, 0] = ax + eps * nx                        # project back onto the tolerance surface
+            x[i, 1] = ay + eps * ny
+    if flg[F_FLOOR] != 0:
+        z0 = prm[P_FLOOR_Z]
+        kn = prm[P_FLOOR_K]
+        bt = prm[P_FLOOR_B]
+        for i in range(n):
+            if inv_mass[i] == 0.0 or x[i, 2] >= z0:
+                continue
+            x[i, 2] = z0
+            if v[i, 2] < 0.0:
+                v[i, 0] *= bt
+                v[i, 1] *= bt
+                v[i, 2] *= kn
+
+
+@njit(cache=True, nogil=True)
+def check_state(x, X, dmax, prm):
+    """S_OK, S_NONFINITE if any coordinate is NaN/Inf, S_UNBOUNDED if |x − X| > dmax.
+
+    Also stores max|x − X| in ``prm[P_DISP]`` (for the contact broad phase).
+    """
+    d2max = dmax * dmax
+    big = 0.0
+    for i in range(x.shape[0]):
+        dx = x[i, 0] - X[i, 0]
+        dy = x[i, 1] - X[i, 1]
+        dz = x[i, 2] - X[i, 2]
+        d2 = dx * dx + dy * dy + dz * dz
+        if not (d2 == d2) or d2 == math.inf:
+            return S_NONFINITE
+        if d2 > d2max:
+            return S_UNBOUNDED
+        big = max(big, d2)
+    prm[P_DISP] = math.sqrt(big)
+    return S_OK
+
+
+@njit(cache=True, nogil=True)
+def step_explicit(method, n_steps, n_sub, h, x, v, f, X, mass, inv_mass, sp_idx, sp_par,
+                  nv_ptr, nv_idx, nv_w, nv_u, faces, prm, flg, probe_out, scratch):
+    """Advance ``n_steps`` steps of ``n_sub`` substeps of size ``h`` (s) in place.
+
+    ``probe_out`` receives the probe force averaged over the last step's substeps (N).
+    ``scratch`` is (7, N, 3) work space for RK4 (and the probe force of a stage in row 0 of
+    column 0..2 of the last slab). Returns (status, steps completed).
+    """
+    n = x.shape[0]
+    pf = np.zeros(3)
+    acc = np.zeros(3)
+    for s in range(n_steps):
+        acc[:] = 0.0
+        for _ in range(n_sub):
+            if method == M_SYMPLECTIC:               # paper eqs. 9–11: v += a h; x += v_new h
+                total_forces(x, v, f, X, mass, sp_idx, sp_par, nv_ptr, nv_idx, nv_w, nv_u, faces, prm, flg, pf)
+                for i in range(n):
+                    im = inv_mass[i]
+                    for k in range(3):
+                        v[i, k] += h * f[i, k] * im
+                        x[i, k] += h * v[i, k]
+                acc += pf
+            elif method == M_FORWARD:                # x += v_old h; v += a h
+                total_forces(x, v, f, X, mass, sp_idx, sp_par, nv_ptr, nv_idx, nv_w, nv_u, faces, prm, flg, pf)
+                for i in range(n):
+                    im = inv_mass[i]
+                    for k in range(3):
+                        x[i, k] += h * v[i, k]
+                        v[i, k] += h * f[i, k] * im
+                acc += pf
+            else:                                    # classical RK4 on (x, v)
+                x0 = scratch[0]
+                v0 = scratch[1]
+                xs = scratch[2]
+                vs = scratch[3]
+                kx = scratch[4]
+                kv = scratch[5]
+                x0[:, :] = x
+                v0[:, :] = v
+                kx[:, :] = 0.0
+                kv[:, :] = 0.0
+                xs[:, :] = x
+                vs[:, :] = v
+                for stage in range(4):
+                    total_forces(xs, vs, f, X, mass, sp_idx, sp_par, nv_ptr, nv_idx, nv_w, nv_u, faces, prm, flg, pf)
+                    wgt = 1.0 if (stage == 0 or stage == 3) else 2.0
+                    acc += pf * (wgt / 6.0)
+                    frac = 0.5 if stage < 2 else 1.0
+                    for i in range(n):
+                        im = inv_mass[i]
+                        for k in range(3):
+                            a = f[i, k] * im
+                            kx[i, k] += wgt * vs[i, k]
+                            kv[i, k] += wgt * a
+                            if stage < 3:
+                                nvk = v0[i, k] + frac * h * a
+                                xs[i, k] = x0[i, k] + frac * h * vs[i, k]
+                                vs[i, k] = nvk
+                for i in range(n):
+                    for k in range(3):
+                        x[i, k] = x0[i, k] + h / 6.0 * kx[i, k]
+                        v[i, k] = v0[i, k] + h / 6.0 * kv[i, k]
+            apply_colliders(x, v, inv_mass, prm, flg)
+        st = check_state(x, X, prm[P_DMAX], prm)
+        if st != S_OK:
+            return st, s
+        for k in range(3):
+            probe_out[k] = acc[k] / n_sub
+    return S_OK, n_steps

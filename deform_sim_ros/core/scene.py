@@ -1,0 +1,429 @@
+"""Scenes: a YAML file (or dict) naming the body, the model and only the components it needs.
+
+Validated into frozen dataclasses; any unknown key, missing value or value outside its physical
+range raises :class:`SceneError` naming the dotted key, the value and the allowed range. Shipped
+scenes live in ``config/`` and can be named without a path (``load_scene("sphere")``).
+
+Schema (SI units; frame ``world``, z up, REP 103)::
+
+    name: sphere
+    body:                                   # exactly one shape
+      shape: icosphere                      # icosphere | grid | mesh
+      level: 4                              # icosphere: 0..7
+      radius: 0.1                           # m
+      center: [0, 0, 0]                     # m
+      # grid: rows, cols (≥2), spacing (m), origin [x,y,z] (row 0 on top, flag in the x–z plane)
+      # mesh: path (relative to the scene file), scale, translate
+    model:
+      type: navier_fd                       # navier_fd | mass_spring
+      young: 5.0e5                          # Pa (or lame_lambda + lame_mu)
+      poisson: 0.3                          # −1 < ν < 0.5
+      density: 1000.0                       # kg/m³
+      thickness: 0.002                      # m, open bodies only (volume = area × thickness)
+      damping: 2.0                          # c, 1/s: viscous −c·m·v (both models)
+      # mass_spring: particle_mass (kg), stiffness (N/m), shear_stiffness (N/m), spring_damping β (N·s/m)
+    forces:                                 # only what the scene needs
+      - gravity                             # or {gravity: {g: [0, 0, -9.81]}}
+      - drag: {coefficient: 0.01, wind: [6, 0, 0]}   # C_a (kg/m), wind velocity (m/s)
+    constraints:
+      - pin: {below_z: -0.08}               # or indices: [..], grid: [[r, c], ..], above_z
+      - pole: {radius: 0.01, restitution: 0.5, friction: 0.8, axis_xy: [0, 0]}
+      - floor: {z: -0.5, restitution: 0.2, friction: 0.5}
+    contact: {probe_radius: 0.01, stiffness: 2.0e7}   # m, N/m³ (pressure per penetration depth)
+    integrator: {method: symplectic_euler, dt: 1.0e-3, substeps: 1, on_unstable: substep}
+    initial: {vertex: top, radial_offset: 0.01}       # optional perturbation (paper Fig. 3)
+"""
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from .errors import SceneError
+from .icosphere import MAX_LEVEL
+
+class _Loader(yaml.SafeLoader):
+    """SafeLoader that also reads ``1e7`` / ``2.0e7`` as floats (YAML 1.2 style; PyYAML's 1.1
+    resolver needs ``2.0e+7`` and would hand back a string)."""
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+    |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+    |\.[0-9_]+(?:[eE][-+]?[0-9]+)?
+    |[-+]?\.(?:inf|Inf|INF)
+    |\.(?:nan|NaN|NAN))$""", re.X),
+    list("-+0123456789."))
+
+
+def yaml_load(text: str):
+    """Parse YAML text with :class:`_Loader`."""
+    return yaml.load(text, Loader=_Loader)
+
+
+CONFIG_DIR = Path(__file__).resolve().parents[2] / "config"
+METHODS = ("forward_euler", "symplectic_euler", "rk4", "implicit_euler")
+ON_UNSTABLE = ("substep", "refuse", "ignore")
+
+
+@dataclass(frozen=True)
+class Body:
+    shape: str
+    level: int = 4
+    radius: float = 0.1
+    center: tuple = (0.0, 0.0, 0.0)
+    rows: int = 8
+    cols: int = 10
+    spacing: float = 0.05
+    origin: tuple = (0.0, 0.0, 0.0)
+    mesh: str | None = None
+    scale: float = 1.0
+    translate: tuple = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class Model:
+    type: str
+    lam: float = 0.0             # Pa
+    mu: float = 0.0              # Pa
+    density: float = 1000.0      # kg/m³
+    thickness: float = 0.002     # m
+    damping: float = 0.0         # 1/s
+    particle_mass: float = 0.01  # kg
+    stiffness: float = 100.0     # N/m
+    shear_stiffness: float = 100.0
+    spring_damping: float = 0.0  # N·s/m
+
+
+@dataclass(frozen=True)
+class Forces:
+    gravity: tuple | None = None      # m/s²
+    drag: float | None = None         # C_a, kg/m
+    wind: tuple = (0.0, 0.0, 0.0)     # m/s
+
+
+@dataclass(frozen=True)
+class Pin:
+    indices: tuple = ()
+    grid: tuple = ()
+    below_z: float | None = None
+    above_z: float | None = None
+
+
+@dataclass(frozen=True)
+class Pole:
+    radius: float = 0.01
+    restitution: float = 0.5
+    friction: float = 0.8        # tangential coefficient β of eq. 14 (1 = frictionless)
+    axis_xy: tuple = (0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class Floor:
+    z: float = 0.0
+    restitution: float = 0.2
+    friction: float = 0.5
+
+
+@dataclass(frozen=True)
+class Contact:
+    probe_radius: float = 0.01   # m
+    stiffness: float = 2.0e7     # N/m³
+
+
+@dataclass(frozen=True)
+class Integrator:
+    method: str = "symplectic_euler"
+    dt: float = 1.0e-3
+    substeps: int = 1
+    on_unstable: str = "substep"
+    max_substeps: int = 1000
+
+
+@dataclass(frozen=True)
+class Initial:
+    vertex: Any = "top"
+    radial_offset: float = 0.0
+
+
+@dataclass(frozen=True)
+class Scene:
+    name: str
+    body: Body
+    model: Model
+    forces: Forces = field(default_factory=Forces)
+    pins: tuple = ()
+    pole: Pole | None = None
+    floor: Floor | None = None
+    contact: Contact | None = None
+    integrator: Integrator = field(default_factory=Integrator)
+    initial: Initial | None = None
+    source: str | None = None
+
+    def with_integrator(self, **changes) -> "Scene":
+        """A copy with integrator fields replaced (validated)."""
+        d = {k: getattr(self.integrator, k) for k in Integrator.__dataclass_fields__}
+        d.update({k: v for k, v in changes.items() if v is not None})
+        from dataclasses import replace
+        return replace(self, integrator=_integrator(d, "integrator"))
+
+
+# ---------------------------------------------------------------------------------------------
+# validation helpers
+
+def _mapping(d, where: str) -> dict:
+    if d is None:
+        return {}
+    if not isinstance(d, dict):
+        raise SceneError(where, d, "a mapping of keys to values")
+    return d
+
+
+def _keys(d: dict, where: str, allowed) -> None:
+    for k in d:
+        if k not in allowed:
+            raise SceneError(f"{where}.{k}" if where else str(k), d[k], f"a known key: one of {sorted(allowed)}")
+
+
+def _num(d: dict, key: str, where: str, default=None, lo=None, hi=None, lo_open=False, hi_open=False, required=False):
+    path = f"{where}.{key}"
+    if key not in d:
+        if required:
+            raise SceneError(path, None, "a value (this key is required)")
+        return default
+    v = d[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise SceneError(path, v, "a number")
+    v = float(v)
+    rng = ("(" if lo_open else "[") + ("-inf" if lo is None else f"{lo:g}") + ", " + ("inf" if hi is None else f"{hi:g}") + (")" if hi_open else "]")
+    if not math.isfinite(v) or (lo is not None and (v < lo or (lo_open and v == lo))) or (hi is not None and (v > hi or (hi_open and v == hi))):
+        raise SceneError(path, v, f"a finite number in {rng}")
+    return v
+
+
+def _int(d: dict, key: str, where: str, default, lo, hi):
+    path = f"{where}.{key}"
+    if key not in d:
+        return default
+    v = d[key]
+    if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+        raise SceneError(path, v, f"an integer from {lo} to {hi}")
+    return int(v)
+
+
+def _vec(d: dict, key: str, where: str, default, n=3):
+    path = f"{where}.{key}"
+    if key not in d:
+        return default
+    v = d[key]
+    if not isinstance(v, (list, tuple)) or len(v) != n or not all(
+            isinstance(c, (int, float)) and not isinstance(c, bool) and math.isfinite(c) for c in v):
+        raise SceneError(path, v, f"a list of {n} finite numbers")
+    return tuple(float(c) for c in v)
+
+
+def _choice(d: dict, key: str, where: str, default, choices, required=False):
+    path = f"{where}.{key}"
+    if key not in d:
+        if required:
+            raise SceneError(path, None, f"one of {list(choices)} (this key is required)")
+        return default
+    v = d[key]
+    if v not in choices:
+        raise SceneError(path, v, f"one of {list(choices)}")
+    return v
+
+
+# ---------------------------------------------------------------------------------------------
+
+def _body(d, base: Path | None) -> Body:
+    d = _mapping(d, "body")
+    shape = _choice(d, "shape", "body", None, ("icosphere", "grid", "mesh"), required=True)
+    if shape == "icosphere":
+        _keys(d, "body", {"shape", "level", "radius", "center"})
+        return Body(shape, level=_int(d, "level", "body", 4, 0, MAX_LEVEL),
+                    radius=_num(d, "radius", "body", 0.1, lo=0, lo_open=True),
+                    center=_vec(d, "center", "body", (0.0, 0.0, 0.0)))
+    if shape == "grid":
+        _keys(d, "body", {"shape", "rows", "cols", "spacing", "origin"})
+        return Body(shape, rows=_int(d, "rows", "body", 8, 2, 2000), cols=_int(d, "cols", "body", 10, 2, 2000),
+                    spacing=_num(d, "spacing", "body", 0.05, lo=0, lo_open=True),
+                    origin=_vec(d, "origin", "body", (0.0, 0.0, 0.0)))
+    _keys(d, "body", {"shape", "path", "scale", "translate"})
+    p = d.get("path")
+    if not isinstance(p, str) or not p:
+        raise SceneError("body.path", p, "a mesh file path (STL, OBJ, PLY), relative to the scene file")
+    path = Path(p)
+    if not path.is_absolute() and base is not None:
+        path = base / path
+    return Body(shape, mesh=str(path), scale=_num(d, "scale", "body", 1.0, lo=0, lo_open=True),
+                translate=_vec(d, "translate", "body", (0.0, 0.0, 0.0)))
+
+
+def _model(d) -> Model:
+    d = _mapping(d, "model")
+    kind = _choice(d, "type", "model", None, ("navier_fd", "mass_spring"), required=True)
+    damping = _num(d, "damping", "model", 0.0, lo=0)
+    if kind == "mass_spring":
+        _keys(d, "model", {"type", "particle_mass", "stiffness", "shear_stiffness", "spring_damping", "damping"})
+        k = _num(d, "stiffness", "model", required=True, lo=0, lo_open=True)
+        return Model(kind, damping=damping,
+                     particle_mass=_num(d, "particle_mass", "model", required=True, lo=0, lo_open=True),
+                     stiffness=k, shear_stiffness=_num(d, "shear_stiffness", "model", k, lo=0),
+                     spring_damping=_num(d, "spring_damping", "model", 0.0, lo=0))
+    _keys(d, "model", {"type", "young", "poisson", "lame_lambda", "lame_mu", "density", "thickness", "damping"})
+    if "young" in d or "poisson" in d:
+        if "lame_lambda" in d or "lame_mu" in d:
+            raise SceneError("model", "young/poisson and lame_lambda/lame_mu", "either young + poisson or lame_lambda + lame_mu, not both")
+        from .navier import lame_from_young
+        young = _num(d, "young", "model", required=True, lo=0, lo_open=True)
+        nu = _num(d, "poisson", "model", required=True, lo=-1, hi=0.5, lo_open=True, hi_open=True)
+        lam, mu = lame_from_young(young, nu)
+    else:
+        mu = _num(d, "lame_mu", "model", required=True, lo=0, lo_open=True)
+        lam = _num(d, "lame_lambda", "model", required=True)
+        if not lam > -2.0 * mu / 3.0:
+            raise SceneError("model.lame_lambda", lam, f"> -2/3·lame_mu = {-2 * mu / 3:g} Pa (positive bulk modulus)")
+    return Model(kind, lam=lam, mu=mu, damping=damping,
+                 density=_num(d, "density", "model", 1000.0, lo=0, lo_open=True),
+                 thickness=_num(d, "thickness", "model", 0.002, lo=0, lo_open=True))
+
+
+def _forces(items) -> Forces:
+    if items is None:
+        return Forces()
+    if not isinstance(items, list):
+        raise SceneError("forces", items, "a list of components: gravity, drag")
+    g, ca, wind = None, None, (0.0, 0.0, 0.0)
+    for k, it in enumerate(items):
+        where = f"forces[{k}]"
+        name, opts = (it, {}) if isinstance(it, str) else (next(iter(it)), _mapping(next(iter(it.values())), where)) \
+            if isinstance(it, dict) and len(it) == 1 else (None, None)
+        if name == "gravity":
+            _keys(opts, f"{where}.gravity", {"g"})
+            g = _vec(opts, "g", f"{where}.gravity", (0.0, 0.0, -9.81))
+        elif name in ("drag", "wind"):
+            _keys(opts, f"{where}.{name}", {"coefficient", "wind"})
+            ca = _num(opts, "coefficient", f"{where}.{name}", 0.01, lo=0)
+            wind = _vec(opts, "wind", f"{where}.{name}", (0.0, 0.0, 0.0))
+        else:
+            raise SceneError(where, it, "a component: 'gravity', or {drag: {coefficient, wind}}")
+    return Forces(gravity=g, drag=ca, wind=wind)
+
+
+def _constraints(items):
+    if items is None:
+        return (), None, None
+    if not isinstance(items, list):
+        raise SceneError("constraints", items, "a list of pin / pole / floor entries")
+    pins, pole, floor = [], None, None
+    for k, it in enumerate(items):
+        where = f"constraints[{k}]"
+        if not (isinstance(it, dict) and len(it) == 1):
+            raise SceneError(where, it, "a one-key mapping: pin, pole or floor")
+        name, opts = next(iter(it.items()))
+        opts = _mapping(opts, f"{where}.{name}")
+        w = f"{where}.{name}"
+        if name in ("pin", "anchor"):
+            _keys(opts, w, {"indices", "grid", "below_z", "above_z"})
+            idx = opts.get("indices", [])
+            if not isinstance(idx, list) or not all(isinstance(i, int) and not isinstance(i, bool) and i >= 0 for i in idx):
+                raise SceneError(f"{w}.indices", idx, "a list of vertex indices (integers ≥ 0)")
+            grid = opts.get("grid", [])
+            if not isinstance(grid, list) or not all(isinstance(p, list) and len(p) == 2 and all(isinstance(c, int) for c in p) for p in grid):
+                raise SceneError(f"{w}.grid", grid, "a list of [row, col] pairs (integers; negative counts from the end)")
+            pins.append(Pin(tuple(idx), tuple(tuple(p) for p in grid), _num(opts, "below_z", w), _num(opts, "above_z", w)))
+        elif name == "pole":
+            _keys(opts, w, {"radius", "restitution", "friction", "axis_xy"})
+            pole = Pole(_num(opts, "radius", w, 0.01, lo=0, lo_open=True),
+                        _num(opts, "restitution", w, 0.5, lo=0, hi=1),
+                        _num(opts, "friction", w, 0.8, lo=0, hi=1),
+                        _vec(opts, "axis_xy", w, (0.0, 0.0), n=2))
+        elif name == "floor":
+            _keys(opts, w, {"z", "restitution", "friction"})
+            floor = Floor(_num(opts, "z", w, 0.0), _num(opts, "restitution", w, 0.2, lo=0, hi=1),
+                          _num(opts, "friction", w, 0.5, lo=0, hi=1))
+        else:
+            raise SceneError(where, name, "pin (alias anchor), pole or floor")
+    return tuple(pins), pole, floor
+
+
+def _integrator(d, where="integrator") -> Integrator:
+    d = _mapping(d, where)
+    _keys(d, where, {"method", "dt", "substeps", "on_unstable", "max_substeps"})
+    return Integrator(_choice(d, "method", where, "symplectic_euler", METHODS),
+                      _num(d, "dt", where, 1e-3, lo=0, hi=0.1, lo_open=True),
+                      _int(d, "substeps", where, 1, 1, 100000),
+                      _choice(d, "on_unstable", where, "substep", ON_UNSTABLE),
+                      _int(d, "max_substeps", where, 1000, 1, 1000000))
+
+
+def scene_from_dict(d: dict, source: str | None = None, base: Path | None = None) -> Scene:
+    """Validate a scene mapping (as loaded from YAML) into a :class:`Scene`."""
+    d = _mapping(d, "scene")
+    _keys(d, "", {"name", "frame", "body", "model", "forces", "constraints", "contact", "integrator", "initial"})
+    if "body" not in d:
+        raise SceneError("body", None, "a body mapping (this key is required)")
+    if "model" not in d:
+        raise SceneError("model", None, "a model mapping (this key is required)")
+    if d.get("frame", "world") != "world":
+        raise SceneError("frame", d.get("frame"), "'world' (REP 103: x forward, y left, z up)")
+    pins, pole, floor = _constraints(d.get("constraints"))
+    contact = None
+    if d.get("contact") is not None:
+        c = _mapping(d["contact"], "contact")
+        _keys(c, "contact", {"probe_radius", "stiffness"})
+        contact = Contact(_num(c, "probe_radius", "contact", 0.01, lo=0, lo_open=True),
+                          _num(c, "stiffness", "contact", 2.0e7, lo=0, lo_open=True))
+    initial = None
+    if d.get("initial") is not None:
+        c = _mapping(d["initial"], "initial")
+        _keys(c, "initial", {"vertex", "radial_offset"})
+        vtx = c.get("vertex", "top")
+        if not (vtx == "top" or (isinstance(vtx, int) and not isinstance(vtx, bool) and vtx >= 0)):
+            raise SceneError("initial.vertex", vtx, "'top' (highest vertex) or a vertex index ≥ 0")
+        initial = Initial(vtx, _num(c, "radial_offset", "initial", 0.0))
+    name = d.get("name", Path(source).stem if source else "scene")
+    return Scene(name=str(name), body=_body(d["body"], base), model=_model(d["model"]),
+                 forces=_forces(d.get("forces")), pins=pins, pole=pole, floor=floor, contact=contact,
+                 integrator=_integrator(d.get("integrator")), initial=initial, source=source)
+
+
+def resolve_scene_path(name_or_path) -> Path:
+    """A path as given, or the shipped ``config/<name>.yaml`` (source tree or ROS share)."""
+    p = Path(name_or_path)
+    if p.suffix in (".yaml", ".yml") and p.is_file():
+        return p
+    import sys
+    installed = Path(sys.prefix) / "share" / "deform_sim_ros" / "config"   # pip install (data_files)
+    candidates = [CONFIG_DIR / f"{p.name}.yaml", CONFIG_DIR / p.name, installed / f"{p.name}.yaml"]
+    try:  # installed in a ROS 2 workspace: share/deform_sim_ros/config
+        from ament_index_python.packages import get_package_share_directory
+        share = Path(get_package_share_directory("deform_sim_ros")) / "config"
+        candidates += [share / f"{p.name}.yaml", share / p.name]
+    except Exception:
+        pass
+    for c in candidates:
+        if c.is_file():
+            return c
+    shipped = sorted(x.stem for x in CONFIG_DIR.glob("*.yaml")) if CONFIG_DIR.is_dir() else []
+    raise SceneError("scene", str(name_or_path), f"an existing YAML file or a shipped scene name {shipped}")
+
+
+def load_scene(name_or_path) -> Scene:
+    """Load and validate a scene from a YAML path or a shipped scene name."""
+    if isinstance(name_or_path, Scene):
+        return name_or_path
+    if isinstance(name_or_path, dict):
+        return scene_from_dict(name_or_path)
+    path = resolve_scene_path(name_or_path)
+    try:
+        data = yaml_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise SceneError("scene", str(path), f"valid YAML ({exc})") from None
+    return scene_from_dict(data, source=str(path), base=path.parent)

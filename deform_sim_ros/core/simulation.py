@@ -1,0 +1,427 @@
+"""The simulation: an immutable model built once from a scene, a small mutable state, a step.
+
+MuJoCo's model/data split: topology, masses, rest shape, stencils and parameters are built once
+by :class:`Simulation` from a :class:`~.scene.Scene`; the state is two flat arrays (positions,
+velocities) plus the step count, so copying, rewinding and comparing runs cost nothing extra.
+Only the components a scene lists are built; the compiled step skips the rest.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import kernels as kn
+from .errors import SceneError, SimulationDiverged
+from .grid import grid_faces, grid_positions, grid_springs
+from .icosphere import icosphere
+from .integrators import EXPLICIT, ImplicitEuler
+from .mass_spring import SpringSet
+from .navier import NavierStencil
+from .scene import Scene, load_scene
+from .stability import dt_max, omega_max
+from .topology import edges_from_faces
+
+SNAPSHOT_EVERY = 16     # steps between saved "last good" states
+
+
+@dataclass
+class State:
+    """Everything that changes while simulating."""
+
+    x: np.ndarray      # (N,3) m
+    v: np.ndarray      # (N,3) m/s
+    steps: int         # steps taken since rest
+    probe: np.ndarray  # (3,) N, last probe force
+
+    def copy(self) -> "State":
+        return State(self.x.copy(), self.v.copy(), self.steps, self.probe.copy())
+
+
+def _vertex_areas(x, faces):
+    a, b, c = x[faces[:, 0]], x[faces[:, 1]], x[faces[:, 2]]
+    af = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    out = np.zeros(len(x))
+    for k in range(3):
+        np.add.at(out, faces[:, k], af / 3.0)
+    return out
+
+
+def _closed_volume(x, faces):
+    a, b, c = x[faces[:, 0]], x[faces[:, 1]], x[faces[:, 2]]
+    return float(np.sum(np.einsum("ij,ij->i", a, np.cross(b, c))) / 6.0)
+
+
+class Simulation:
+    """A body from a scene, stepped with the scene's integrator. See docs/architecture.md."""
+
+    def __init__(self, scene):
+        scene = load_scene(scene)
+        self.scene = scene
+        self._build_body(scene)
+        self._build_model(scene)
+        self._build_pins(scene)
+        self._build_kernel_args(scene)
+        self._configure_integrator(scene)
+        self._rest_state = self._initial_state(scene)
+        self._state = self._rest_state.copy()
+        self._good = self._state.copy()
+        kn.check_state(self._state.x, self._X, self._prm[kn.P_DMAX], self._prm)
+        self._since_snapshot = 0
+
+    # ------------------------------------------------------------------ build
+    def _build_body(self, s: Scene):
+        b = s.body
+        self.springs_kind = None
+        if b.shape == "icosphere":
+            X, F = icosphere(b.level, b.radius, b.center)
+            E = edges_from_faces(F)
+            self.closed = True
+        elif b.shape == "grid":
+            X = grid_positions(b.rows, b.cols, b.spacing, b.origin)
+            F = grid_faces(b.rows, b.cols)
+            E, self.springs_kind = grid_springs(b.rows, b.cols)
+            self.closed = False
+        else:
+            from .mesh_io import load_mesh
+            import trimesh
+            X, F = load_mesh(b.mesh, b.scale, b.translate)
+            E = edges_from_faces(F)
+            self.closed = bool(trimesh.Trimesh(X, F, process=False).is_watertight)
+        self._X = np.ascontiguousarray(X, dtype=np.float64)
+        self._X.setflags(write=False)
+        self._faces = np.ascontiguousarray(F, dtype=np.int32)
+        self._faces.setflags(write=False)
+        self.edges = np.ascontiguousarray(E, dtype=np.int32)
+        self.vertex_area = _vertex_areas(self._X, self._faces)
+        if np.any(self.vertex_area <= 0):
+            i = int(np.argmin(self.vertex_area))
+            raise SceneError("body", f"vertex {i} with zero area", "a body whose every vertex touches a face of positive area")
+        bbox = np.ptp(self._X, axis=0)
+        self.size = float(max(np.linalg.norm(bbox), 1e-3))
+
+    def _build_model(self, s: Scene):
+        m = s.model
+        n = len(self._X)
+        self._springs = None
+        self._navier = None
+        self._K_navier = None
+        if m.type == "mass_spring":
+            self._mass = np.full(n, m.particle_mass)
+            k = np.full(len(self.edges), m.stiffness)
+            if self.springs_kind is not None:
+                k[self.springs_kind == 1] = m.shear_stiffness
+            self._springs = SpringSet.from_edges(self._X, self.edges, k, m.spring_damping)
+        else:
+            if self.closed:
+                vol = _closed_volume(self._X, self._faces)
+                volume = vol * self.vertex_area / self.vertex_area.sum()
+            else:
+                volume = m.thickness * self.vertex_area
+            self._mass = m.density * volume
+            self._navier = NavierStencil.build(self._X, self.edges, volume, m.lam, m.mu)
+            self._K_navier = self._navier.stiffness_matrix()
+        self._mass.setflags(write=False)
+
+    def _build_pins(self, s: Scene):
+        n = len(self._X)
+        pinned = np.zeros(n, bool)
+        for k, p in enumerate(s.pins):
+            where = f"constraints.pin[{k}]"
+            for i in p.indices:
+                if i >= n:
+                    raise SceneError(f"{where}.indices", i, f"a vertex index below {n}")
+                pinned[i] = True
+            for r, c in p.grid:
+                if s.body.shape != "grid":
+                    raise SceneError(f"{where}.grid", [r, c], "grid pins only on a grid body")
+                R, C = s.body.rows, s.body.cols
+                if not (-R <= r < R and -C <= c < C):
+                    raise SceneError(f"{where}.grid", [r, c], f"row in [-{R}, {R - 1}], col in [-{C}, {C - 1}]")
+                pinned[(r % R) * C + (c % C)] = True
+            if p.below_z is not None:
+                pinned |= self._X[:, 2] < p.below_z
+            if p.above_z is not None:
+                pinned |= self._X[:, 2] > p.above_z
+        if s.model.type == "navier_fd" and not pinned.any() and s.floor is None:
+            raise SceneError("constraints", "no pin and no floor",
+                             "a pin or a floor for a navier_fd body (the stencil is translation invariant: "
+                             "an unsupported body drifts away when probed)")
+        self.pinned = pinned
+        self._inv_mass = np.where(pinned, 0.0, 1.0 / self._mass)
+
+    def _build_kernel_args(self, s: Scene):
+        prm = np.zeros(kn.P_SIZE)
+        flg = np.zeros(kn.F_SIZE, dtype=np.int64)
+        if s.forces.gravity is not None:
+            flg[kn.F_GRAVITY] = 1
+            prm[kn.P_G:kn.P_G + 3] = s.forces.gravity
+        if s.forces.drag is not None:
+            flg[kn.F_DRAG] = 1
+            prm[kn.P_CA] = s.forces.drag
+            prm[kn.P_WIND:kn.P_WIND + 3] = s.forces.wind
+        if s.model.damping > 0:
+            flg[kn.F_DAMP] = 1
+            prm[kn.P_C] = s.model.damping
+        if s.pole is not None:
+            flg[kn.F_POLE] = 1
+            prm[kn.P_POLE_EPS] = s.pole.radius
+            prm[kn.P_POLE_K] = -s.pole.restitution
+            prm[kn.P_POLE_B] = s.pole.friction
+            prm[kn.P_POLE_X:kn.P_POLE_X + 2] = s.pole.axis_xy
+        if s.floor is not None:
+            flg[kn.F_FLOOR] = 1
+            prm[kn.P_FLOOR_Z] = s.floor.z
+            prm[kn.P_FLOOR_K] = -s.floor.restitution
+            prm[kn.P_FLOOR_B] = 1.0 - s.floor.friction
+        if s.contact is not None:
+            prm[kn.P_PR] = s.contact.probe_radius
+            prm[kn.P_KC] = s.contact.stiffness
+        flg[kn.F_CLOSED] = int(self.closed)
+        prm[kn.P_DMAX] = 10.0 * self.size
+        e = self._faces
+        prm[kn.P_LREST] = float(max(np.max(np.linalg.norm(self._X[e[:, a]] - self._X[e[:, b]], axis=1))
+                                    for a, b in ((0, 1), (1, 2), (2, 0))))
+        if self._springs is not None:
+            flg[kn.F_SPRINGS] = 1
+            sp_idx, sp_par = self._springs.idx, self._springs.par
+        else:
+            sp_idx, sp_par = np.zeros((0, 2), np.int32), np.zeros((0, 3))
+        if self._navier is not None:
+            flg[kn.F_NAVIER] = 1
+            nv = self._navier
+            prm[kn.P_MU] = nv.mu
+            prm[kn.P_LM] = nv.lam + nv.mu
+            nv_args = (nv.indptr, nv.indices, nv.weight, np.ascontiguousarray(nv.u))
+        else:
+            nv_args = (np.zeros(len(self._X) + 1, np.int64), np.zeros(0, np.int32), np.zeros(0), np.zeros((0, 3)))
+        self._prm, self._flg = prm, flg
+        self._model_args = (self._X, self._mass, self._inv_mass, sp_idx, sp_par) + nv_args + (self._faces, prm, flg)
+        n = len(self._X)
+        self._f = np.zeros((n, 3))
+        self._scratch = np.zeros((6, n, 3)) if s.integrator.method == "rk4" else np.zeros((6, 0, 3))
+
+    def linear_stiffness(self):
+        """K = ∂f/∂x at rest (3N×3N sparse, N/m): springs at rest length plus Navier's stencil."""
+        K = None
+        if self._springs is not None:
+            K, _ = self._springs.jacobians(np.asarray(self._X), len(self._X))
+        if self._K_navier is not None:
+            K = self._K_navier if K is None else K + self._K_navier
+        return K
+
+    def _configure_integrator(self, s: Scene):
+        it = s.integrator
+        self.method = it.method
+        self.omega_elastic = omega_max(self.linear_stiffness(), self._mass, ~self.pinned)
+        om_c = 0.0
+        if s.contact is not None:
+            om_c = math.sqrt(float(np.max(s.contact.stiffness * 6.0 * self.vertex_area / self._mass)))
+        self.omega_contact = om_c
+        self.omega_max = math.sqrt(self.omega_elastic ** 2 + om_c ** 2)
+        self.mode_damping = s.model.damping
+        if self._springs is not None and s.model.stiffness > 0:
+            self.mode_damping += s.model.spring_damping / s.model.stiffness * self.omega_elastic ** 2
+        self.dt_bound = dt_max(it.method, self.omega_max, self.mode_damping)
+        self.warnings: list[str] = []
+        n_sub = it.substeps
+        h = it.dt / n_sub
+        if it.method in EXPLICIT and h > self.dt_bound and it.on_unstable != "ignore":
+            if self.dt_bound <= 0.0:
+                msg = (f"{it.method} has no stable step for the undamped stiffest mode (ω_max = {self.omega_max:.4g} rad/s): "
+                       "its energy grows every step; use symplectic_euler, rk4 or implicit_euler, or add model.damping")
+                if it.on_unstable == "refuse":
+                    raise SceneError("integrator.method", it.method, msg)
+                self.warnings.append(msg)
+            else:
+                need = math.ceil(it.dt / (0.9 * self.dt_bound))
+                if it.on_unstable == "refuse" or need > it.max_substeps:
+                    raise SceneError("integrator.dt", it.dt,
+                                     f"dt/substeps ≤ {self.dt_bound:.4g} s for {it.method} (stiffest mode ω_max = "
+                                     f"{self.omega_max:.4g} rad/s); that needs substeps ≥ {need}"
+                                     + (f" > max_substeps {it.max_substeps}" if need <= it.max_substeps else ""))
+                n_sub = need
+                self.warnings.append(f"dt={it.dt:g} s exceeds the {it.method} bound {self.dt_bound:.4g} s: "
+                                     f"stepping with {n_sub} substeps")
+        self.substeps = n_sub
+        self.h = it.dt / n_sub
+        self._implicit = ImplicitEuler(self, self.h) if it.method == "implicit_euler" else None
+
+    def _initial_state(self, s: Scene) -> State:
+        x = np.array(self._X)
+        if s.initial is not None and s.initial.radial_offset != 0.0:
+            i = int(np.argmax(x[:, 2])) if s.initial.vertex == "top" else s.initial.vertex
+            if i >= len(x):
+                raise SceneError("initial.vertex", i, f"a vertex index below {len(x)}")
+            c = x.mean(axis=0)
+            r = x[i] - c
+            x[i] += s.initial.radial_offset * r / np.linalg.norm(r)
+        return State(x, np.zeros_like(x), 0, np.zeros(3))
+
+    # ------------------------------------------------------------------ API
+    @property
+    def dt(self) -> float:
+        return self.scene.integrator.dt
+
+    @property
+    def time(self) -> float:
+        return self._state.steps * self.dt
+
+    @property
+    def steps(self) -> int:
+        return self._state.steps
+
+    @property
+    def positions(self) -> np.ndarray:
+        v = self._state.x.view()
+        v.setflags(write=False)
+        return v
+
+    @property
+    def velocities(self) -> np.ndarray:
+        v = self._state.v.view()
+        v.setflags(write=False)
+        return v
+
+    @property
+    def rest_positions(self) -> np.ndarray:
+        return self._X
+
+    @property
+    def faces(self) -> np.ndarray:
+        return self._faces
+
+    @property
+    def mass(self) -> np.ndarray:
+        return self._mass
+
+    @property
+    def probe_force(self) -> np.ndarray:
+        return self._state.probe.copy()
+
+    @property
+    def has_contact(self) -> bool:
+        return self.scene.contact is not None
+
+    def set_probe(self, center, radius: float | None = None) -> None:
+        """Place the spherical tool (centre in m, world frame) for the next steps; None removes it."""
+        if center is None:
+            self._flg[kn.F_PROBE] = 0
+            return
+        if self.scene.contact is None:
+            raise SceneError("contact", None, "a contact section in the scene to use a probe")
+        c = np.asarray(center, dtype=np.float64)
+        if c.shape != (3,) or not np.all(np.isfinite(c)):
+            raise ValueError(f"probe centre: got {center!r}; allowed: three finite numbers (m)")
+        self._prm[kn.P_PROBE:kn.P_PROBE + 3] = c
+        if radius is not None:
+            if not (math.isfinite(radius) and radius > 0):
+                raise ValueError(f"probe radius: got {radius!r}; allowed: a finite number > 0 (m)")
+            self._prm[kn.P_PR] = radius
+        self._flg[kn.F_PROBE] = 1
+
+    @property
+    def probe_center(self):
+        return self._prm[kn.P_PROBE:kn.P_PROBE + 3].copy() if self._flg[kn.F_PROBE] else None
+
+    def step(self, n: int = 1) -> None:
+        """Advance ``n`` steps of ``dt`` (each of ``substeps`` substeps).
+
+        Raises :class:`SimulationDiverged` (after restoring the last good state, at most
+        ``SNAPSHOT_EVERY`` steps old) when positions become non-finite or leave ten body sizes.
+        """
+        if self._since_snapshot >= SNAPSHOT_EVERY:
+            self._snapshot()
+        st = self._state
+        if self._implicit is None:
+            status, done = kn.step_explicit(EXPLICIT[self.method], n, self.substeps, self.h, st.x, st.v, self._f,
+                                            *self._model_args, st.probe, self._scratch)
+        else:
+            status, done = self._step_implicit(n)
+        if status != kn.S_OK:
+            t = (st.steps + done + 1) * self.dt
+            self._restore()
+            cause = "non-finite position (NaN/Inf)" if status == kn.S_NONFINITE else \
+                f"displacement beyond {self._prm[kn.P_DMAX]:.3g} m (ten body sizes)"
+            raise SimulationDiverged(f"{cause} with {self.method}, h={self.h:g} s", t)
+        st.steps += n
+        self._since_snapshot += n
+
+    def _step_implicit(self, n):
+        st = self._state
+        a = self._model_args
+        pf = np.zeros(3)
+        for s in range(n):
+            acc = np.zeros(3)
+            for _ in range(self.substeps):
+                kn.total_forces(st.x, st.v, self._f, a[0], a[1], a[3], a[4], a[5], a[6], a[7], a[8], a[9], a[10], a[11], pf)
+                acc += pf
+                self._implicit.step(st.x, st.v, self._f)
+                kn.apply_colliders(st.x, st.v, self._inv_mass, self._prm, self._flg)
+            status = kn.check_state(st.x, self._X, self._prm[kn.P_DMAX], self._prm)
+            if status != kn.S_OK:
+                return status, s
+            st.probe[:] = acc / self.substeps
+        return kn.S_OK, n
+
+    def _snapshot(self):
+        self._good = self._state.copy()
+        self._since_snapshot = 0
+
+    def _restore(self):
+        self._state = self._good.copy()
+        self._since_snapshot = 0
+        kn.check_state(self._state.x, self._X, self._prm[kn.P_DMAX], self._prm)
+
+    def reset(self) -> None:
+        """Back to the scene's initial state, probe removed, time 0."""
+        self._state = self._rest_state.copy()
+        self._good = self._state.copy()
+        kn.check_state(self._state.x, self._X, self._prm[kn.P_DMAX], self._prm)
+        self._since_snapshot = 0
+        self._flg[kn.F_PROBE] = 0
+        if self._implicit is not None:
+            self._implicit._prev[:] = 0.0
+
+    def get_state(self) -> State:
+        return self._state.copy()
+
+    def set_state(self, state: State) -> None:
+        if state.x.shape != self._X.shape or state.v.shape != self._X.shape:
+            raise ValueError(f"state: got shapes {state.x.shape}, {state.v.shape}; allowed: {self._X.shape}")
+        self._state = state.copy()
+        kn.check_state(self._state.x, self._X, self._prm[kn.P_DMAX], self._prm)
+        self._snapshot()
+
+    # ------------------------------------------------------------------ diagnostics
+    def kinetic_energy(self) -> float:
+        return float(0.5 * np.sum(self._mass[:, None] * self._state.v ** 2))
+
+    def elastic_energy(self) -> float:
+        x = self._state.x
+        e = 0.0
+        if self._springs is not None:
+            e += self._springs.energy(x)
+        if self._navier is not None:
+            e += self._navier.energy(x - self._X)
+        return e
+
+    def energy(self) -> float:
+        """Kinetic + elastic + gravitational potential (relative to rest), J."""
+        e = self.kinetic_energy() + self.elastic_energy()
+        if self.scene.forces.gravity is not None:
+            g = np.asarray(self.scene.forces.gravity)
+            e -= float(np.sum(self._mass[:, None] * (self._state.x - self._X) * g))
+        return e
+
+    def stability_margin(self) -> float:
+        """1 − h/h_max for the stiffest mode (1 for implicit Euler; ≤ 0 means unstable)."""
+        if math.isinf(self.dt_bound):
+            return 1.0
+        if self.dt_bound <= 0:
+            return -math.inf
+        return 1.0 - self.h / self.dt_bound
+
+    def max_displacement(self) -> float:
+        return float(np.max(np.linalg.norm(self._state.x - self._X, axis=1)))

@@ -1,0 +1,99 @@
+"""Stability bounds of the explicit integrators on the linearised body.
+
+For one mode x'' = −ω² x − c x' (ω in rad/s, c the mode's viscous rate in 1/s) and step h:
+
+- symplectic (semi-implicit) Euler, v ← v + h a(x, v), x ← x + h v: the step matrix has
+  trace 2 − c h − ω²h² and determinant 1 − c h; the Jury conditions give stability for
+  ω²h² + 2 c h < 4, i.e.  h < (−c + √(c² + 4ω²)) / ω²   (= 2/ω without damping);
+- forward Euler: |1 + z h| < 1 for z = −c/2 ± i√(ω² − c²/4) gives h < c/ω² (underdamped):
+  without damping no step is stable and the energy grows every step;
+- RK4: |R(z h)| ≤ 1 with R(ξ) = 1 + ξ + ξ²/2 + ξ³/6 + ξ⁴/24, solved numerically (2√2/ω at c=0);
+- implicit (backward) Euler: unconditionally stable.
+
+ω_max is the stiffest mode of M⁻¹K on the free (unpinned) degrees of freedom, computed with
+ARPACK (scipy.sparse.linalg.eigs); for a mass-spring body with spring damping β the stiffest
+mode's rate is c + (β/k) ω_max² (the damping matrix has the stiffness matrix's pattern).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+
+def omega_max(K: sp.spmatrix, mass: np.ndarray, free: np.ndarray) -> float:
+    """√|λ_max| of M⁻¹K restricted to the free particles (rad/s). ``free`` is (N,) bool."""
+    dof = np.repeat(free, 3)
+    if not dof.any():
+        return 0.0
+    Kf = K.tocsr()[dof][:, dof]
+    minv = np.repeat(1.0 / mass[free], 3)
+    A = sp.diags(minv) @ Kf
+    n = A.shape[0]
+    if n <= 60:
+        lam = np.linalg.eigvals(A.toarray())
+        return float(math.sqrt(np.max(np.abs(lam))))
+    try:
+        lam = spla.eigs(A, k=1, which="LM", return_eigenvectors=False, tol=1e-8, maxiter=20000)
+        return float(math.sqrt(np.max(np.abs(lam))))
+    except spla.ArpackNoConvergence as exc:  # pragma: no cover - fall back to power iteration
+        if len(exc.eigenvalues):
+            return float(math.sqrt(np.max(np.abs(exc.eigenvalues))))
+        return _power_iteration(A)
+
+
+def _power_iteration(A, iters=2000) -> float:
+    x = np.random.default_rng(0).standard_normal(A.shape[0])
+    lam = 0.0
+    for _ in range(iters):
+        y = A @ x
+        lam = float(np.linalg.norm(y))
+        if lam == 0:
+            return 0.0
+        x = y / lam
+    return math.sqrt(lam)
+
+
+def dt_max(method: str, omega: float, c: float = 0.0) -> float:
+    """Largest stable step (s) of ``method`` for a mode ω (rad/s) with damping rate c (1/s)."""
+    if omega <= 0.0 or method == "implicit_euler":
+        return math.inf
+    if method == "symplectic_euler":
+        return (-c + math.sqrt(c * c + 4.0 * omega * omega)) / (omega * omega)
+    if method == "forward_euler":
+        if c < 2.0 * omega:                      # underdamped: |1 + z h| < 1 ⇔ h < c/ω²
+            return c / (omega * omega)
+        return 2.0 / (c / 2.0 + math.sqrt(c * c / 4.0 - omega * omega))   # real z: h < 2/|z|max
+    if method == "rk4":
+        return _rk4_bound(omega, c)
+    raise ValueError(f"unknown method {method!r}")
+
+
+def _rk4_amp(h, omega, c):
+    disc = c * c / 4.0 - omega * omega
+    if disc < 0:
+        z = complex(-c / 2.0, math.sqrt(-disc))
+        zs = [z]
+    else:
+        zs = [-c / 2.0 + math.sqrt(disc), -c / 2.0 - math.sqrt(disc)]
+    amp = 0.0
+    for z in zs:
+        xi = z * h
+        amp = max(amp, abs(1 + xi + xi ** 2 / 2 + xi ** 3 / 6 + xi ** 4 / 24))
+    return amp
+
+
+def _rk4_bound(omega, c):
+    lo, hi = 0.0, 10.0 / omega
+    while _rk4_amp(hi, omega, c) <= 1.0:
+        hi *= 2
+    # the stable set is an interval from 0 for these modes; bisect its end
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if _rk4_amp(mid, omega, c) <= 1.0 + 1e-15:
+            lo = mid
+        else:
+            hi = mid
+    return lo

@@ -1,0 +1,55 @@
+"""B-rep topology: unique edges and per-vertex neighbour lists from a triangle mesh.
+
+The paper's data products for the sphere are a triangle soup, the unique points, the faces as
+index triples and each vertex's neighbour list; :func:`export_brep` writes all four.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+
+def edges_from_faces(faces: NDArray[np.int32]) -> NDArray[np.int32]:
+    """Unique undirected edges (E,2), each sorted (i < j), in lexicographic order."""
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    e = np.sort(e, axis=1)
+    return np.unique(e, axis=0).astype(np.int32)
+
+
+def neighbour_csr(n_vertices: int, edges: NDArray[np.int32]):
+    """Neighbour lists as CSR arrays ``(indptr (N+1,), indices (2E,))``, sorted per vertex."""
+    src = np.concatenate([edges[:, 0], edges[:, 1]])
+    dst = np.concatenate([edges[:, 1], edges[:, 0]])
+    order = np.lexsort((dst, src))
+    src, dst = src[order], dst[order]
+    indptr = np.zeros(n_vertices + 1, dtype=np.int64)
+    np.add.at(indptr, src + 1, 1)
+    return np.cumsum(indptr), dst.astype(np.int32)
+
+
+def neighbour_lists(n_vertices: int, edges: NDArray[np.int32]) -> list[list[int]]:
+    """Each vertex's neighbour indices as Python lists (for export and inspection)."""
+    indptr, indices = neighbour_csr(n_vertices, edges)
+    return [indices[indptr[i]:indptr[i + 1]].tolist() for i in range(n_vertices)]
+
+
+def export_brep(vertices, faces, out_dir) -> list[Path]:
+    """Write the paper's four text files into ``out_dir``.
+
+    ``triangle_soup.txt`` (3F rows x y z, three per face), ``points.txt`` (V rows x y z),
+    ``faces.txt`` (F rows i j k, 0-based) and ``neighbours.txt`` (V rows: the vertex index, then
+    its neighbours).
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    edges = edges_from_faces(faces)
+    paths = [out / n for n in ("triangle_soup.txt", "points.txt", "faces.txt", "neighbours.txt")]
+    np.savetxt(paths[0], vertices[faces.reshape(-1)], fmt="%.9f")
+    np.savetxt(paths[1], vertices, fmt="%.9f")
+    np.savetxt(paths[2], faces, fmt="%d")
+    with open(paths[3], "w") as fh:
+        for i, nb in enumerate(neighbour_lists(len(vertices), edges)):
+            fh.write(" ".join(map(str, [i] + nb)) + "\n")
+    return paths
