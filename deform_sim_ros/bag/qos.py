@@ -62,11 +62,26 @@ def validate(p: dict) -> dict:
     return p
 
 
-def _policy_name(value) -> str:
-    name = getattr(value, "name", None)
-    if name is None:
+# rmw enum values (rmw/types.h) -> rmw policy names; index = enum value.
+_ENUMS = {
+    "history": ["system_default", "keep_last", "keep_all", "unknown"],
+    "reliability": ["system_default", "reliable", "best_effort", "unknown", "best_available"],
+    "durability": ["system_default", "transient_local", "volatile", "unknown", "best_available"],
+    "liveliness": ["system_default", "automatic", "manual_by_node", "manual_by_topic", "unknown",
+                   "best_available"],
+}
+
+
+def _policy_name(kind: str, value) -> str:
+    """rmw name of a policy given as an rclpy enum, an int or a name."""
+    if isinstance(value, str):
+        return value.lower()
+    try:
+        index = int(value)  # IntEnum members and plain ints alike
+    except (TypeError, ValueError):
         return "unknown"
-    return name.lower()
+    table = _ENUMS[kind]
+    return table[index] if 0 <= index < len(table) else "unknown"
 
 
 def _ns(value) -> int:
@@ -80,10 +95,11 @@ def _ns(value) -> int:
 def from_rclpy(qos) -> dict:
     """The v9 dict of an rclpy QoSProfile (duck-typed: .history, .depth, .reliability, ...)."""
     return profile(
-        history=_policy_name(qos.history), depth=int(qos.depth),
-        reliability=_policy_name(qos.reliability), durability=_policy_name(qos.durability),
+        history=_policy_name("history", qos.history), depth=int(qos.depth),
+        reliability=_policy_name("reliability", qos.reliability),
+        durability=_policy_name("durability", qos.durability),
         deadline_ns=_ns(qos.deadline), lifespan_ns=_ns(qos.lifespan),
-        liveliness=_policy_name(qos.liveliness),
+        liveliness=_policy_name("liveliness", qos.liveliness),
         liveliness_lease_duration_ns=_ns(qos.liveliness_lease_duration),
         avoid_ros_namespace_conventions=bool(qos.avoid_ros_namespace_conventions),
     )
@@ -91,22 +107,9 @@ def from_rclpy(qos) -> dict:
 
 def from_legacy(p: dict) -> dict:
     """A profile from metadata version <= 8, whose policies are rmw enum integers."""
-    hist = ["system_default", "keep_last", "keep_all", "unknown"]
-    rel = ["system_default", "reliable", "best_effort", "unknown", "best_available"]
-    dur = ["system_default", "transient_local", "volatile", "unknown", "best_available"]
-    live = ["system_default", "automatic", "manual_by_node", "manual_by_topic", "unknown",
-            "best_available"]
-
-    def pick(table, v):
-        if isinstance(v, str):
-            return v
-        return table[int(v)] if 0 <= int(v) < len(table) else "unknown"
-
     out = dict(p)
-    out["history"] = pick(hist, p.get("history", 3))
-    out["reliability"] = pick(rel, p.get("reliability", 3))
-    out["durability"] = pick(dur, p.get("durability", 3))
-    out["liveliness"] = pick(live, p.get("liveliness", 4))
+    for kind in _ENUMS:
+        out[kind] = _policy_name(kind, p.get(kind, "unknown"))
     for key in _DURATIONS:
         out.setdefault(key, duration(INFINITE_NS))
     out.setdefault("avoid_ros_namespace_conventions", False)

@@ -1,0 +1,221 @@
+"""`player`: publish a bag's messages at their recorded timing.
+
+    ros2 run deform_sim_ros player bags/sample_sphere_press --rate 2.0
+    ros2 run deform_sim_ros player --ros-args -p bag:=bags/x -p loop:=true -p clock:=true
+
+Options (command-line flags, or the ROS parameters of the same name, which win):
+  bag (string)               bag directory or .mcap file (positional argument or -p bag:=...)
+  rate (double)              playback speed factor (> 0; 2.0 = twice as fast)
+  start_offset_s (double)    skip the first S seconds of the bag (>= 0)
+  loop (bool)                start again at the end, until interrupted
+  topics (string[])          play only these topics (default all)
+  remap (string[])           'from:=to' topic renames (on the command line: --remap /a=/b)
+  clock (bool)               publish /clock (rosgraph_msgs/Clock) with the bag time
+  clock_rate_hz (double)     /clock publications per second (> 0)
+  delay_s (double)           wait before the first message (s), so subscribers can connect
+  wait_for_subscribers_s (double)  wait up to S s until every played topic has a subscriber
+
+Messages are published as the serialized bytes stored in the bag (no deserialisation), each at
+wall time start + (log_time - bag_start) / rate. Publishers offer the recorded QoS
+(reliability, durability) with a local keep_last history. A bag that is missing, truncated
+(run `deform-sim bag repair`) or not a bag exits 2 with a one-line error.
+"""
+import argparse
+import sys
+import time
+
+from .recorder import message_class
+
+EXIT_ERROR = 2
+
+
+class PlayerError(ValueError):
+    """An option value that is not allowed, or a bag that cannot be played."""
+
+
+def parse_remaps(items) -> dict:
+    """{'from': 'to'} from ['from:=to', ...] ('from=to' too: on the command line rcl would take
+    'a:=b' as a node-wide remap rule); PlayerError names a malformed item."""
+    out = {}
+    for item in items or []:
+        sep = ":=" if ":=" in item else "="
+        if sep not in item:
+            raise PlayerError(f"remap: {item!r}, expected 'from:=to'")
+        src, dst = (s.strip() for s in item.split(sep, 1))
+        if not src.startswith("/") or not dst.startswith("/"):
+            raise PlayerError(f"remap: {item!r}, both names must be absolute (start with '/')")
+        out[src] = dst
+    return out
+
+
+def _cli(argv):
+    ap = argparse.ArgumentParser(prog="player", description="publish a bag at its recorded timing")
+    ap.add_argument("bag", nargs="?", default="")
+    ap.add_argument("--rate", type=float, default=1.0)
+    ap.add_argument("--start-offset", dest="start_offset_s", type=float, default=0.0)
+    ap.add_argument("--loop", action="store_true")
+    ap.add_argument("--topics", nargs="*", default=[])
+    ap.add_argument("--remap", nargs="*", default=[])
+    ap.add_argument("--clock", action="store_true")
+    ap.add_argument("--clock-rate", dest="clock_rate_hz", type=float, default=100.0)
+    ap.add_argument("--delay", dest="delay_s", type=float, default=0.0)
+    ap.add_argument("--wait-for-subscribers", dest="wait_for_subscribers_s", type=float, default=0.0)
+    return ap.parse_args(argv)
+
+
+class Playback:
+    """The publishing loop, separate from option parsing; `run()` returns counts per topic."""
+
+    def __init__(self, node, reader, rate=1.0, start_offset_s=0.0, loop=False, topics=None,
+                 remap=None, clock=False, clock_rate_hz=100.0, depth=1000):
+        from rclpy import qos as rqos
+        from ..bag import qos as bag_qos
+
+        if not rate > 0:
+            raise PlayerError(f"rate: {rate!r}, must be > 0")
+        if start_offset_s < 0:
+            raise PlayerError(f"start_offset_s: {start_offset_s!r}, must be >= 0 s")
+        if not clock_rate_hz > 0:
+            raise PlayerError(f"clock_rate_hz: {clock_rate_hz!r}, must be > 0")
+        self.node, self.reader = node, reader
+        self.rate, self.loop, self.clock = float(rate), bool(loop), bool(clock)
+        self.clock_period_ns = int(1e9 / clock_rate_hz)
+        md = reader.metadata
+        known = {t.name: t for t in md.topics}
+        if topics:
+            missing = [t for t in topics if t not in known]
+            if missing:
+                raise PlayerError(f"topics: {', '.join(missing)} not in the bag "
+                                  f"(it has {', '.join(sorted(known)) or 'no topics'})")
+            known = {n: known[n] for n in topics}
+        self.remap = remap or {}
+        self.start_ns = md.starting_time_ns + int(start_offset_s * 1e9)
+        self.publishers = {}
+        for name, info in known.items():
+            try:
+                cls = message_class(info.type)
+            except (ImportError, AttributeError, ValueError):
+                node.get_logger().warning(f"{name}: type {info.type} not installed; skipped")
+                continue
+            profiles = info.offered_qos_profiles
+            same = profiles and all((p["reliability"], p["durability"]) ==
+                                    (profiles[0]["reliability"], profiles[0]["durability"])
+                                    for p in profiles)
+            qos = bag_qos.to_rclpy(profiles[0] if same else {}, rqos, depth=depth)
+            self.publishers[name] = node.create_publisher(cls, self.remap.get(name, name), qos)
+        if not self.publishers:
+            raise PlayerError(f"{reader.path}: nothing to play (no playable topic)")
+        self.clock_pub = None
+        if self.clock:
+            from rosgraph_msgs.msg import Clock
+
+            self._clock_msg = Clock()
+            self.clock_pub = node.create_publisher(Clock, "/clock", rqos.QoSProfile(depth=10))
+        self.counts = {n: 0 for n in self.publishers}
+
+    def wait_for_subscribers(self, timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if all(p.get_subscription_count() > 0 for p in self.publishers.values()):
+                return True
+            time.sleep(0.05)
+        return False
+
+    def _publish_clock(self, bag_ns: int):
+        m = self._clock_msg
+        m.clock.sec, m.clock.nanosec = divmod(int(bag_ns), 1_000_000_000)
+        self.clock_pub.publish(m)
+
+    def _sleep_until(self, target_wall_ns: int, wall0: int):
+        while True:
+            now = time.monotonic_ns()
+            if now >= target_wall_ns:
+                return
+            wait = target_wall_ns - now
+            if self.clock_pub is not None:
+                if now >= self._next_clock:
+                    self._publish_clock(self.start_ns + int((now - wall0) * self.rate))
+                    self._next_clock = now + self.clock_period_ns
+                wait = min(wait, max(self._next_clock - now, 0))
+            time.sleep(wait / 1e9)
+
+    def run_once(self):
+        wall0 = time.monotonic_ns()
+        self._next_clock = wall0
+        pubs, counts = self.publishers, self.counts
+        for m in self.reader.messages(topics=list(pubs), start_ns=self.start_ns):
+            target = wall0 + int((m.log_time_ns - self.start_ns) / self.rate)
+            self._sleep_until(target, wall0)
+            pubs[m.topic].publish(m.data)
+            counts[m.topic] += 1
+
+    def run(self) -> dict:
+        while True:
+            self.run_once()
+            if not self.loop:
+                return self.counts
+
+
+def main(args=None) -> int:
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.node import Node
+    from rclpy.utilities import remove_ros_args
+
+    from ..bag import BagError, BagReader
+
+    argv = list(sys.argv if args is None else args)
+    opts = _cli(remove_ros_args(argv)[1:])
+    rclpy.init(args=argv)
+    node = Node("player")
+    started = time.monotonic()
+    playback = None
+    try:
+        values = {}
+        for name, default in (("bag", opts.bag), ("rate", opts.rate),
+                              ("start_offset_s", opts.start_offset_s), ("loop", opts.loop),
+                              ("clock", opts.clock), ("clock_rate_hz", opts.clock_rate_hz),
+                              ("delay_s", opts.delay_s),
+                              ("wait_for_subscribers_s", opts.wait_for_subscribers_s)):
+            values[name] = node.declare_parameter(name, default).value
+        from rclpy.parameter import Parameter
+
+        from rclpy.exceptions import ParameterUninitializedException
+
+        for name, default in (("topics", opts.topics), ("remap", opts.remap)):
+            node.declare_parameter(name, default if default else Parameter.Type.STRING_ARRAY)
+            try:
+                values[name] = list(node.get_parameter(name).value or [])
+            except ParameterUninitializedException:
+                values[name] = []
+        if not values["bag"]:
+            raise PlayerError("bag: not given (player BAG, or --ros-args -p bag:=DIR)")
+        reader = BagReader(values["bag"], allow_truncated=False)
+        playback = Playback(node, reader, rate=float(values["rate"]),
+                            start_offset_s=float(values["start_offset_s"]), loop=values["loop"],
+                            topics=values["topics"], remap=parse_remaps(values["remap"]),
+                            clock=values["clock"], clock_rate_hz=float(values["clock_rate_hz"]))
+        if values["wait_for_subscribers_s"] > 0:
+            playback.wait_for_subscribers(float(values["wait_for_subscribers_s"]))
+        if values["delay_s"] > 0:
+            time.sleep(float(values["delay_s"]))
+        playback.run()
+        return 0
+    except (BagError, PlayerError) as exc:
+        print(f"player: error: {exc}", file=sys.stderr)
+        return EXIT_ERROR
+    except (KeyboardInterrupt, ExternalShutdownException):
+        return 0
+    finally:
+        if playback is not None:
+            total = sum(playback.counts.values())
+            per = ", ".join(f"{k}: {v}" for k, v in sorted(playback.counts.items()))
+            print(f"player: published {total} messages in {time.monotonic() - started:.3f} s ({per})",
+                  flush=True)
+        node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,229 @@
+"""`recorder`: record topics of any type into a rosbag2 (MCAP) bag directory.
+
+    ros2 run deform_sim_ros recorder --ros-args -p output:=bags/my_session \
+        -p topics:="['/probe/pose', '/probe/wrench']"
+
+Parameters (validated at start; a bad value stops the node naming it):
+  topics (string[])        topics to record; default the session's six topics
+  all_topics (bool)        record every topic that appears (except /rosout, /parameter_events)
+  output (string)          bag directory; default bags/session_<UTC yyyymmddTHHMMSSZ>
+  overwrite (bool)         replace an existing bag in `output` (default false: refuse)
+  discovery_period_s (double)  s between graph polls, so topics that appear late are picked up
+  queue_depth (int)        subscription history depth (keep_last), messages
+  compression (string)     zstd | lz4 | none (MCAP chunk compression)
+  chunk_size (int)         bytes per chunk; chunk_interval_s (double) s per chunk at most
+  custom_data (string[])   'key=value' pairs stored in metadata.yaml custom_data (e.g. scene=sphere)
+
+Messages are taken serialized (`raw=True`) and written as received: no deserialisation. Log time
+(= publish time in the bag) is the receive time on the node's clock, ns. The subscription QoS
+follows the publishers (reliable only if all offer reliable, transient_local only if all do),
+and their offered profiles are stored, as rosbag2 does. SIGINT or SIGTERM closes the bag
+(summary, footer, metadata.yaml) and exits 0 with a one-line summary on stdout.
+"""
+import importlib
+import sys
+import time
+from datetime import datetime, timezone
+
+DEFAULT_TOPICS = ["/operator/pose", "/probe/pose", "/probe/wrench", "/operator/force_feedback",
+                  "/deformable/mesh", "/diagnostics"]
+EXCLUDED_WITH_ALL = {"/rosout", "/parameter_events"}
+EXIT_BAD_PARAMETER = 2
+
+
+class ParameterError(ValueError):
+    """A parameter value that is not allowed; the message names parameter, value, allowed."""
+
+
+def message_class(type_name: str):
+    """The Python message class of 'pkg/msg/Type' (imports pkg.msg)."""
+    pkg, ns, name = type_name.split("/")
+    return getattr(importlib.import_module(f"{pkg}.{ns}"), name)
+
+
+def default_output() -> str:
+    return "bags/session_" + datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+
+
+def _make_node_class():
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from rclpy import qos as rqos
+    from rclpy.exceptions import ParameterUninitializedException
+
+    from ..bag import BagWriter, qos as bag_qos
+
+    class Recorder(Node):
+        """The recorder node; `close()` finalises the bag (idempotent)."""
+
+        def __init__(self):
+            super().__init__("recorder")
+            self.declare_parameter("topics", DEFAULT_TOPICS)
+            self.declare_parameter("all_topics", False)
+            self.declare_parameter("output", "")
+            self.declare_parameter("overwrite", False)
+            self.declare_parameter("discovery_period_s", 0.5)
+            self.declare_parameter("queue_depth", 1000)
+            self.declare_parameter("compression", "zstd")
+            self.declare_parameter("chunk_size", 1024 * 1024)
+            self.declare_parameter("chunk_interval_s", 0.5)
+            self.declare_parameter("custom_data", Parameter.Type.STRING_ARRAY)
+            p = {name: self.get_parameter(name).value for name in (
+                "topics", "all_topics", "output", "overwrite", "discovery_period_s", "queue_depth",
+                "compression", "chunk_size", "chunk_interval_s")}
+            try:
+                p["custom_data"] = self.get_parameter("custom_data").value
+            except ParameterUninitializedException:
+                p["custom_data"] = []
+            self.topics = [str(t) for t in (p["topics"] or [])]
+            for t in self.topics:
+                if not t.startswith("/"):
+                    raise ParameterError(f"topics: {t!r} is not an absolute topic name (starts with '/')")
+            self.all_topics = bool(p["all_topics"])
+            if not self.topics and not self.all_topics:
+                raise ParameterError("topics: empty list and all_topics false: nothing to record")
+            if not p["discovery_period_s"] > 0:
+                raise ParameterError(f"discovery_period_s: {p['discovery_period_s']!r}, must be > 0 s")
+            if int(p["queue_depth"]) < 1:
+                raise ParameterError(f"queue_depth: {p['queue_depth']!r}, must be >= 1")
+            if p["compression"] not in ("zstd", "lz4", "none"):
+                raise ParameterError(f"compression: {p['compression']!r}, allowed zstd, lz4, none")
+            if int(p["chunk_size"]) < 1024:
+                raise ParameterError(f"chunk_size: {p['chunk_size']!r}, must be >= 1024 bytes")
+            if not p["chunk_interval_s"] > 0:
+                raise ParameterError(f"chunk_interval_s: {p['chunk_interval_s']!r}, must be > 0 s")
+            custom = {}
+            for item in p["custom_data"] or []:
+                if "=" not in item:
+                    raise ParameterError(f"custom_data: {item!r}, expected 'key=value'")
+                k, v = item.split("=", 1)
+                custom[k.strip()] = v.strip()
+            self.queue_depth = int(p["queue_depth"])
+            self.output = p["output"] or default_output()
+            self.writer = BagWriter(self.output, overwrite=bool(p["overwrite"]),
+                                    compression=p["compression"], chunk_size=int(p["chunk_size"]),
+                                    chunk_interval_s=float(p["chunk_interval_s"]), custom_data=custom)
+            self._rqos = rqos
+            self._bag_qos = bag_qos
+            self._subs = {}
+            self._use_clock = self.get_parameter("use_sim_time").value
+            self._clock = self.get_clock()
+            try:
+                self._discover()
+                self.create_timer(float(p["discovery_period_s"]), self._discover)
+                self.create_timer(float(p["chunk_interval_s"]) / 2, self.writer.flush_if_due)
+            except BaseException:
+                self.writer.close()
+                raise
+            self.get_logger().info(f"recording to {self.writer.path} "
+                                   f"({'all topics' if self.all_topics else ', '.join(self.topics)})")
+
+        def _wanted(self, name: str) -> bool:
+            if name in self._subs:
+                return False
+            if self.all_topics:
+                return name not in EXCLUDED_WITH_ALL
+            return name in self.topics
+
+        def _discover(self):
+            for name, types in self.get_topic_names_and_types():
+                if not self._wanted(name) or not types:
+                    continue
+                pubs = self.get_publishers_info_by_topic(name)
+                if not pubs:
+                    continue  # only subscribers so far: the type may not be final
+                type_name = types[0]
+                try:
+                    cls = message_class(type_name)
+                except (ImportError, AttributeError, ValueError) as exc:
+                    self._subs[name] = None
+                    self.get_logger().error(f"{name}: type {type_name} not importable ({exc}); not recorded")
+                    continue
+                R, D = self._rqos.ReliabilityPolicy, self._rqos.DurabilityPolicy
+                reliable = all(self._policy(e.qos_profile.reliability, R) == R.RELIABLE for e in pubs)
+                latched = all(self._policy(e.qos_profile.durability, D) == D.TRANSIENT_LOCAL for e in pubs)
+                qos = self._rqos.QoSProfile(
+                    history=self._rqos.HistoryPolicy.KEEP_LAST, depth=self.queue_depth,
+                    reliability=R.RELIABLE if reliable else R.BEST_EFFORT,
+                    durability=D.TRANSIENT_LOCAL if latched else D.VOLATILE)
+                hashes = {str(getattr(e, "topic_type_hash", "") or "") for e in pubs} - {""}
+                hashes = {h for h in hashes if h.startswith("RIHS01_")}
+                try:
+                    self.writer.add_topic(name, type_name,
+                                          [self._bag_qos.from_rclpy(e.qos_profile) for e in pubs],
+                                          type_description_hash=(hashes.pop() if len(hashes) == 1 else None))
+                except Exception as exc:  # missing .msg file etc.: skip this topic, keep recording
+                    self._subs[name] = None
+                    self.get_logger().error(f"{name}: cannot record {type_name}: {exc}")
+                    continue
+                write, now = self.writer.write, self._now
+
+                def on_message(data, topic=name):
+                    t = now()
+                    write(topic, data, t, t)
+
+                self._subs[name] = self.create_subscription(cls, name, on_message, qos, raw=True)
+                self.get_logger().info(f"recording {name} [{type_name}] "
+                                       f"{'reliable' if reliable else 'best_effort'}")
+
+        @staticmethod
+        def _policy(value, enum_cls):
+            try:
+                return enum_cls(int(value))
+            except (ValueError, TypeError):
+                return value
+
+        def _now(self) -> int:
+            if self._use_clock:
+                return self._clock.now().nanoseconds
+            return time.time_ns()
+
+        def close(self):
+            """Stop recording and finalise the bag; returns its metadata."""
+            for sub in list(self._subs.values()):
+                if sub is not None:
+                    self.destroy_subscription(sub)
+            self._subs = {k: None for k in self._subs}
+            return self.writer.close()
+
+    return Recorder
+
+
+def summary_line(md, path) -> str:
+    per = ", ".join(f"{t.name}: {t.message_count}" for t in sorted(md.topics, key=lambda t: t.name))
+    return (f"recorder: wrote {md.message_count} messages in {md.duration_ns / 1e9:.3f} s to "
+            f"{path} ({per or 'no topics'})")
+
+
+def main(args=None) -> int:
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    from ..bag import BagError
+
+    rclpy.init(args=args)
+    node = None
+    try:
+        try:
+            node = _make_node_class()()
+        except (ParameterError, BagError) as exc:
+            print(f"recorder: error: {exc}", file=sys.stderr)
+            return EXIT_BAD_PARAMETER
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        try:
+            executor.spin()
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        return 0
+    finally:
+        if node is not None:
+            md = node.close()
+            print(summary_line(md, node.writer.path), flush=True)
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
