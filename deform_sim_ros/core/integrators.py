@@ -8,9 +8,11 @@ With a = F(x, v)/m and step h (s):
 - ``rk4``:               classical 4-stage Runge–Kutta on (x, v)
 - ``implicit_euler``:    backward Euler linearised once per step (Baraff & Witkin 1998, eq. 16):
   (M − h ∂f/∂v − h² ∂f/∂x) Δv = h (f₀ + h ∂f/∂x v₀),  v ← v₀ + Δv,  x ← x₀ + h v.
-  The elastic Jacobian (springs or Navier stiffness) and the viscous terms are implicit; drag,
-  gravity and probe contact are taken explicitly. Navier's system is constant and factorised
-  once (SuperLU); mass-spring's changes every step and is solved by conjugate gradients
+  The elastic Jacobian (springs or Navier stiffness), the viscous terms and the probe contact's
+  normal stiffness (block-diagonal, −k_c A u_i² p pᵀ) are implicit; drag and gravity are
+  explicit. Navier's system without contact is constant and factorised once (SuperLU); with
+  contact it is solved by GMRES preconditioned with that factorisation (the contact blocks are
+  a low-rank change). Mass-spring's changes every step and is solved by conjugate gradients
   warm-started from the previous Δv with a Jacobi preconditioner.
 
 The explicit three run inside one compiled kernel (:func:`.kernels.step_explicit`); pinned
@@ -35,6 +37,7 @@ class ImplicitEuler:
         self.m = np.repeat(sim._mass, 3)[self.dof]
         self._lu = None
         self._prev = np.zeros(len(self.dof))
+        self.contact_jac = np.zeros((len(sim._mass), 3, 3))
         c = sim.scene.model.damping
         self._c = c
         if sim._navier is not None and sim._springs is None:
@@ -52,14 +55,30 @@ class ImplicitEuler:
             K = K + sim._K_navier
         return K.tocsr()[self.dof][:, self.dof], D.tocsr()[self.dof][:, self.dof]
 
-    def step(self, x, v, f):
-        """One step in place; ``f`` (N,3) must hold the forces at (x, v)."""
+    def _contact_matrix(self):
+        n = self.contact_jac.shape[0]
+        rows = np.repeat(np.arange(3 * n).reshape(n, 3), 3, axis=1).reshape(-1)
+        cols = np.tile(np.arange(3 * n).reshape(n, 1, 3), (1, 3, 1)).reshape(-1)
+        C = sp.csr_matrix((self.contact_jac.reshape(-1), (rows, cols)), shape=(3 * n, 3 * n))
+        return C[self.dof][:, self.dof]
+
+    def step(self, x, v, f, contact: bool = False):
+        """One step in place; ``f`` (N,3) must hold the forces at (x, v), ``contact_jac`` their
+        contact Jacobian blocks when ``contact``."""
         h, dof = self.h, self.dof
         K, D = self._jacobians(x)
+        if contact:
+            K = K + self._contact_matrix()
         v0 = v.reshape(-1)[dof]
         b = h * (f.reshape(-1)[dof] + h * (K @ v0))
-        if self._lu is not None:
+        if self._lu is not None and not contact:
             dv = self._lu.solve(b)
+        elif self._lu is not None:
+            A = sp.diags(self.m * (1.0 + h * self._c)) - (h * h) * K
+            pre = spla.LinearOperator(A.shape, matvec=self._lu.solve)
+            dv, info = spla.gmres(A, b, x0=self._prev, rtol=1e-10, atol=0.0, restart=30, maxiter=20, M=pre)
+            if info != 0:
+                dv = spla.spsolve(A.tocsc(), b)
         else:
             A = sp.diags(self.m * (1.0 + h * self._c)) - h * D - (h * h) * K
             diag = A.diagonal()

@@ -97,12 +97,15 @@ def _closest_on_triangle(p0, p1, p2, p2x, p2y, p2z):
 
 
 @njit(cache=True, nogil=True)
-def contact_forces(x, f, faces, prm, closed, probe_out):
+def contact_forces(x, f, faces, prm, closed, probe_out, jac):
     """Spherical probe against the body's faces (see :mod:`.contact` for the model).
 
     Adds the penalty force to ``f`` (N) and writes the force the body exerts on the probe into
-    ``probe_out`` (N). Returns the number of faces in contact.
+    ``probe_out`` (N). Returns the number of faces in contact. When ``jac`` is (N,3,3) (not
+    empty) the diagonal blocks of ∂f/∂x along the contact normal, −k_c A u_i² p pᵀ (N/m), are
+    added to it for implicit Euler.
     """
+    want_jac = jac.shape[0] > 0
     cx, cy, cz = prm[P_PROBE], prm[P_PROBE + 1], prm[P_PROBE + 2]
     r = prm[P_PR]
     kc = prm[P_KC]
@@ -149,13 +152,13 @@ def contact_forces(x, f, faces, prm, closed, probe_out):
         nx /= n2
         ny /= n2
         nz /= n2
+        if delta >= r:
+            continue
         inside = closed and (dx * nx + dy * ny + dz * nz) > 0.0   # (q − c)·n > 0: centre behind face
         if inside:
             depth = r + delta
             px, py, pz = -nx, -ny, -nz
         else:
-            if delta >= r:
-                continue
             depth = r - delta
             if delta > 1e-12 * r:
                 px, py, pz = dx / delta, dy / delta, dz / delta
@@ -172,6 +175,19 @@ def contact_forces(x, f, faces, prm, closed, probe_out):
         f[ic, 0] += w * fx
         f[ic, 1] += w * fy
         f[ic, 2] += w * fz
+        if want_jac:
+            kk = kc * area
+            for vi, wi in ((ia, u), (ib, v), (ic, w)):
+                s2 = kk * wi * wi
+                jac[vi, 0, 0] -= s2 * px * px
+                jac[vi, 0, 1] -= s2 * px * py
+                jac[vi, 0, 2] -= s2 * px * pz
+                jac[vi, 1, 0] -= s2 * py * px
+                jac[vi, 1, 1] -= s2 * py * py
+                jac[vi, 1, 2] -= s2 * py * pz
+                jac[vi, 2, 0] -= s2 * pz * px
+                jac[vi, 2, 1] -= s2 * pz * py
+                jac[vi, 2, 2] -= s2 * pz * pz
         probe_out[0] -= fx
         probe_out[1] -= fy
         probe_out[2] -= fz
@@ -237,7 +253,7 @@ def navier_forces(x, f, X, nv_ptr, nv_idx, nv_w, nv_u, mu, lm):
 
 
 @njit(cache=True, nogil=True)
-def total_forces(x, v, f, X, mass, sp_idx, sp_par, nv_ptr, nv_idx, nv_w, nv_u, faces, prm, flg, probe_out):
+def total_forces(x, v, f, X, mass, sp_idx, sp_par, nv_ptr, nv_idx, nv_w, nv_u, faces, prm, flg, probe_out, jac):
     """f ← Σ of the scene's force components at state (x, v) (paper eq. 6). N."""
     n = x.shape[0]
     gx, gy, gz = prm[P_G], prm[P_G + 1], prm[P_G + 2]
@@ -274,7 +290,7 @@ def total_forces(x, v, f, X, mass, sp_idx, sp_par, nv_ptr, nv_idx, nv_w, nv_u, f
     if flg[F_NAVIER] != 0:
         navier_forces(x, f, X, nv_ptr, nv_idx, nv_w, nv_u, prm[P_MU], prm[P_LM])
     if flg[F_PROBE] != 0:
-        contact_forces(x, f, faces, prm, flg[F_CLOSED] != 0, probe_out)
+        contact_forces(x, f, faces, prm, flg[F_CLOSED] != 0, probe_out, jac)
     else:
         probe_out[0] = 0.0
         probe_out[1] = 0.0
@@ -358,11 +374,12 @@ def step_explicit(method, n_steps, n_sub, h, x, v, f, X, mass, inv_mass, sp_idx,
     n = x.shape[0]
     pf = np.zeros(3)
     acc = np.zeros(3)
+    nojac = np.zeros((0, 3, 3))
     for s in range(n_steps):
         acc[:] = 0.0
         for _ in range(n_sub):
             if method == M_SYMPLECTIC:               # paper eqs. 9–11: v += a h; x += v_new h
-                total_forces(x, v, f, X, mass, sp_idx, sp_par, nv_ptr, nv_idx, nv_w, nv_u, faces, prm, flg, pf)
+                total_forces(x, v, f, X, mass, sp_idx, sp_par, nv_ptr, nv_idx, nv_w, nv_u, faces, prm, flg, pf, nojac)
                 for i in range(n):
                     im = inv_mass[i]
                     for k in range(3):
@@ -370,7 +387,7 @@ def step_explicit(method, n_steps, n_sub, h, x, v, f, X, mass, inv_mass, sp_idx,
                         x[i, k] += h * v[i, k]
                 acc += pf
             elif method == M_FORWARD:                # x += v_old h; v += a h
-                total_forces(x, v, f, X, mass, sp_idx, sp_par, nv_ptr, nv_idx, nv_w, nv_u, faces, prm, flg, pf)
+                total_forces(x, v, f, X, mass, sp_idx, sp_par, nv_ptr, nv_idx, nv_w, nv_u, faces, prm, flg, pf, nojac)
                 for i in range(n):
                     im = inv_mass[i]
                     for k in range(3):
@@ -391,7 +408,7 @@ def step_explicit(method, n_steps, n_sub, h, x, v, f, X, mass, inv_mass, sp_idx,
                 xs[:, :] = x
                 vs[:, :] = v
                 for stage in range(4):
-                    total_forces(xs, vs, f, X, mass, sp_idx, sp_par, nv_ptr, nv_idx, nv_w, nv_u, faces, prm, flg, pf)
+                    total_forces(xs, vs, f, X, mass, sp_idx, sp_par, nv_ptr, nv_idx, nv_w, nv_u, faces, prm, flg, pf, nojac)
                     wgt = 1.0 if (stage == 0 or stage == 3) else 2.0
                     acc += pf * (wgt / 6.0)
                     frac = 0.5 if stage < 2 else 1.0

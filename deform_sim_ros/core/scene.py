@@ -251,7 +251,10 @@ def _body(d, base: Path | None) -> Body:
                     center=_vec(d, "center", "body", (0.0, 0.0, 0.0)))
     if shape == "grid":
         _keys(d, "body", {"shape", "rows", "cols", "spacing", "origin"})
-        return Body(shape, rows=_int(d, "rows", "body", 8, 2, 2000), cols=_int(d, "cols", "body", 10, 2, 2000),
+        rows, cols = _int(d, "rows", "body", 8, 1, 2000), _int(d, "cols", "body", 10, 1, 2000)
+        if rows * cols < 2:
+            raise SceneError("body.rows", rows, "rows × cols ≥ 2 (at least one spring)")
+        return Body(shape, rows=rows, cols=cols,
                     spacing=_num(d, "spacing", "body", 0.05, lo=0, lo_open=True),
                     origin=_vec(d, "origin", "body", (0.0, 0.0, 0.0)))
     _keys(d, "body", {"shape", "path", "scale", "translate"})

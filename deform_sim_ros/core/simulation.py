@@ -95,9 +95,10 @@ class Simulation:
         self._faces.setflags(write=False)
         self.edges = np.ascontiguousarray(E, dtype=np.int32)
         self.vertex_area = _vertex_areas(self._X, self._faces)
-        if np.any(self.vertex_area <= 0):
+        if (s.model.type == "navier_fd" or s.contact is not None) and np.any(self.vertex_area <= 0):
             i = int(np.argmin(self.vertex_area))
-            raise SceneError("body", f"vertex {i} with zero area", "a body whose every vertex touches a face of positive area")
+            raise SceneError("body", f"vertex {i} with zero area",
+                             "a body whose every vertex touches a face of positive area (navier_fd masses and probe contact need it)")
         bbox = np.ptp(self._X, axis=0)
         self.size = float(max(np.linalg.norm(bbox), 1e-3))
 
@@ -181,8 +182,9 @@ class Simulation:
         flg[kn.F_CLOSED] = int(self.closed)
         prm[kn.P_DMAX] = 10.0 * self.size
         e = self._faces
-        prm[kn.P_LREST] = float(max(np.max(np.linalg.norm(self._X[e[:, a]] - self._X[e[:, b]], axis=1))
-                                    for a, b in ((0, 1), (1, 2), (2, 0))))
+        if len(e):
+            prm[kn.P_LREST] = float(max(np.max(np.linalg.norm(self._X[e[:, a]] - self._X[e[:, b]], axis=1))
+                                        for a, b in ((0, 1), (1, 2), (2, 0))))
         if self._springs is not None:
             flg[kn.F_SPRINGS] = 1
             sp_idx, sp_par = self._springs.idx, self._springs.par
@@ -217,6 +219,8 @@ class Simulation:
         self.omega_elastic = omega_max(self.linear_stiffness(), self._mass, ~self.pinned)
         om_c = 0.0
         if s.contact is not None:
+            # penalty stiffness seen by one vertex: k_c Σ_f u_f² A_f ≤ 3 k_c A_i; doubled for the
+            # geometric stiffness of the contact normal (measured: 3× diverges on a deep press)
             om_c = math.sqrt(float(np.max(s.contact.stiffness * 6.0 * self.vertex_area / self._mass)))
         self.omega_contact = om_c
         self.omega_max = math.sqrt(self.omega_elastic ** 2 + om_c ** 2)
@@ -355,9 +359,12 @@ class Simulation:
         for s in range(n):
             acc = np.zeros(3)
             for _ in range(self.substeps):
-                kn.total_forces(st.x, st.v, self._f, a[0], a[1], a[3], a[4], a[5], a[6], a[7], a[8], a[9], a[10], a[11], pf)
+                jac = self._implicit.contact_jac
+                jac[:] = 0.0
+                kn.total_forces(st.x, st.v, self._f, a[0], a[1], a[3], a[4], a[5], a[6], a[7], a[8], a[9],
+                                            a[10], a[11], pf, jac)
                 acc += pf
-                self._implicit.step(st.x, st.v, self._f)
+                self._implicit.step(st.x, st.v, self._f, contact=bool(self._flg[kn.F_PROBE]) and np.any(jac))
                 kn.apply_colliders(st.x, st.v, self._inv_mass, self._prm, self._flg)
             status = kn.check_state(st.x, self._X, self._prm[kn.P_DMAX], self._prm)
             if status != kn.S_OK:
