@@ -1,0 +1,108 @@
+"""Executor choice and the common ``main()`` of the executables.
+
+Executor: ``rclpy.experimental.EventsExecutor`` where available (measured here: 0.27 ms p50 and
+0.8–1.3 ms p99 one-way at 1 kHz, half the CPU of the SingleThreadedExecutor), else
+``SingleThreadedExecutor``. With rclpy 7.1.x the EventsExecutor's argument-less ``spin()``
+never runs timers and deadlocks a publisher in another thread of the process, while
+``spin_until_future_complete`` with a timeout works; :func:`spin` therefore loops on that. Timers
+of the EventsExecutor also lose ticks, so the nodes run their periodic work in
+:class:`deform_sim_ros.ros.rate.RateLoop` threads and use the executor only for subscriptions and
+services.
+
+Shutdown: rclpy's SIGINT/SIGTERM handler shuts the context down; :func:`spin` then returns,
+:func:`run_node` calls the node's ``close()`` (stop threads), destroys it and exits 0. A
+:class:`~deform_sim_ros.ros.params.ParameterError` (or a scene error) raised while the node is
+built is logged as one line naming the parameter and exits with code 2.
+"""
+from __future__ import annotations
+
+import sys
+from typing import Callable
+
+from .params import EXIT_BAD_PARAMETER, ParameterError
+
+EXECUTORS = ("events", "single")
+
+
+def make_executor(kind: str = "events", context=None):
+    """An executor of ``kind`` ('events' falls back to 'single' if rclpy has no EventsExecutor)."""
+    import rclpy.executors
+
+    if kind == "events":
+        try:
+            from rclpy.experimental import EventsExecutor
+            return EventsExecutor(context=context)
+        except ImportError:
+            pass
+    elif kind != "single":
+        raise ParameterError("executor", kind, "one of " + ", ".join(repr(e) for e in EXECUTORS))
+    return rclpy.executors.SingleThreadedExecutor(context=context)
+
+
+def spin(executor, context=None) -> None:
+    """Process callbacks until the context shuts down (SIGINT) — works around the Jazzy
+    EventsExecutor ``spin()`` hang by spinning on a never-done future in 0.5 s slices."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.task import Future
+
+    never = Future()
+    try:
+        while rclpy.ok(context=context):
+            executor.spin_until_future_complete(never, timeout_sec=0.5)
+    except (ExternalShutdownException, KeyboardInterrupt):
+        pass
+
+
+def run_node(factory: Callable[[], object], args=None, bad_input: tuple[type, ...] = ()) -> int:
+    """Init rclpy, build the node with ``factory()``, spin it, shut down; the exit code.
+
+    ``factory`` returns a node with optional ``executor_kind`` (str) and ``close()``. Errors of
+    the types in ``bad_input`` (besides ParameterError) are configuration errors: one log line,
+    exit code 2. Any other exception propagates (traceback, exit code 1).
+    """
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = factory()
+        executor = make_executor(getattr(node, "executor_kind", "events"))
+        executor.add_node(node)
+        if hasattr(node, "start"):
+            node.start()
+        spin(executor)
+    except (ParameterError,) + tuple(bad_input) as e:
+        _log_error(node, e)
+        code = EXIT_BAD_PARAMETER
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception:
+        if rclpy.ok():
+            raise
+        # the context was shut down (SIGINT) while the node was being built: a clean exit
+    finally:
+        if node is not None:
+            close = getattr(node, "close", None)
+            if close is not None:
+                close()
+            try:
+                node.destroy_node()
+            except Exception:  # noqa: BLE001 - best effort on the way out
+                pass
+        rclpy.try_shutdown()
+    return code
+
+
+def _log_error(node, e: BaseException) -> None:
+    msg = f"{type(e).__name__}: {e}"
+    if node is not None:
+        node.get_logger().fatal(msg)
+    print(f"[FATAL] {msg}", file=sys.stderr, flush=True)
+
+
+def main_exit(factory: Callable[[], object], bad_input: tuple[type, ...] = ()) -> None:
+    """``sys.exit(run_node(factory))`` with ``sys.argv`` (the console-script entry)."""
+    sys.exit(run_node(factory, args=sys.argv, bad_input=bad_input))

@@ -1,0 +1,177 @@
+"""Node parameters declared and validated from a spec table.
+
+Each node lists its parameters once as :class:`Param` rows (name, default, unit, allowed range,
+description); :func:`declare` declares them on the node (so ``--ros-args --params-file x.yaml``
+and ``-p name:=value`` overrides apply), converts the values to the type of the default (a YAML
+``1000`` is a valid ``1000.0``) and checks them. A value that is not allowed raises
+:class:`ParameterError` whose message names the parameter, the value and what is allowed; the
+node's ``main()`` prints it and exits with :data:`EXIT_BAD_PARAMETER`.
+
+Overrides given for names that no row declares are reported too (a typo in a YAML file should
+not pass silently): :func:`declare` raises for them unless ``allow_unknown``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from types import SimpleNamespace
+from typing import Any, Callable, Sequence
+
+EXIT_BAD_PARAMETER = 2
+
+# Parameters every rclpy node has or that ROS tools set; never reported as unknown.
+_ROS_OWN = {"use_sim_time", "start_type_description_service"}
+
+
+class ParameterError(ValueError):
+    """A parameter value that is not allowed; ``str()`` names parameter, value and allowed set."""
+
+    def __init__(self, name: str, value: Any, allowed: str):
+        self.name, self.value, self.allowed = name, value, allowed
+        super().__init__(f"parameter '{name}' = {value!r}: allowed {allowed}")
+
+
+@dataclass(frozen=True)
+class Param:
+    """One row of a node's parameter table.
+
+    The type is that of ``default``: bool, int, float, str, or a list of float/int/str
+    (``list_of`` names the element type of an empty default). ``low``/``high`` bound numbers and
+    every element of numeric lists (``low_open``/``high_open`` make a bound strict); ``choices``
+    restricts strings; ``length`` fixes a list's length; ``check`` is an extra predicate
+    (value → error text or None) for rules a range cannot say.
+    """
+
+    name: str
+    default: Any
+    description: str
+    unit: str = ""
+    low: float | None = None
+    high: float | None = None
+    low_open: bool = False
+    high_open: bool = False
+    choices: tuple[str, ...] | None = None
+    length: int | None = None
+    list_of: type | None = None
+    check: Callable[[Any], str | None] | None = None
+
+    @property
+    def kind(self) -> type:
+        return type(self.default)
+
+    @property
+    def element(self) -> type | None:
+        if not isinstance(self.default, list):
+            return None
+        if self.list_of is not None:
+            return self.list_of
+        return type(self.default[0]) if self.default else str
+
+    def allowed_text(self) -> str:
+        """Human description of the allowed values, e.g. ``a number in (0, 20000] Hz``."""
+        unit = f" {self.unit}" if self.unit else ""
+        if self.choices is not None:
+            return "one of " + ", ".join(repr(c) for c in self.choices)
+        if self.kind is bool:
+            return "true or false"
+        if self.kind is str:
+            return "a string"
+        rng = ""
+        if self.low is not None and self.high is not None:
+            rng = f" in {'(' if self.low_open else '['}{self.low:g}, {self.high:g}{')' if self.high_open else ']'}"
+        elif self.low is not None:
+            rng = f" {'>' if self.low_open else '≥'} {self.low:g}"
+        elif self.high is not None:
+            rng = f" {'<' if self.high_open else '≤'} {self.high:g}"
+        if self.element is not None:
+            n = f"{self.length} " if self.length is not None else ""
+            what = "strings" if self.element is str else ("integers" if self.element is int else "numbers")
+            return f"a list of {n}{what}{rng}{unit}".rstrip()
+        what = "an integer" if self.kind is int else "a finite number"
+        return f"{what}{rng}{unit}"
+
+    # -------------------------------------------------------------- conversion + checks
+    def _scalar(self, v: Any, kind: type) -> Any:
+        bad = ParameterError(self.name, v, self.allowed_text())
+        if kind is bool:
+            if not isinstance(v, bool):
+                raise bad
+            return v
+        if kind is str:
+            if not isinstance(v, str):
+                raise bad
+            return v
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise bad
+        if kind is int:
+            if isinstance(v, float) and not v.is_integer():
+                raise bad
+            v = int(v)
+        else:
+            v = float(v)
+            if not math.isfinite(v):
+                raise bad
+        if self.low is not None and (v < self.low or (self.low_open and v == self.low)):
+            raise bad
+        if self.high is not None and (v > self.high or (self.high_open and v == self.high)):
+            raise bad
+        return v
+
+    def convert(self, v: Any) -> Any:
+        """The validated value in the default's type; raises :class:`ParameterError`."""
+        if self.element is not None:
+            if v is None:               # rclpy reports an empty list override as None
+                v = []
+            if isinstance(v, (str, bytes)) or not isinstance(v, Sequence):
+                raise ParameterError(self.name, v, self.allowed_text())
+            try:
+                out = [self._scalar(x, self.element) for x in v]
+            except ParameterError:
+                raise ParameterError(self.name, list(v), self.allowed_text()) from None
+            if self.length is not None and len(out) != self.length:
+                raise ParameterError(self.name, list(v), self.allowed_text())
+        else:
+            out = self._scalar(v, self.kind)
+            if self.choices is not None and out not in self.choices:
+                raise ParameterError(self.name, v, self.allowed_text())
+        if self.check is not None:
+            msg = self.check(out)
+            if msg:
+                raise ParameterError(self.name, v, msg)
+        return out
+
+
+def validate(specs: Sequence[Param], values: dict[str, Any]) -> SimpleNamespace:
+    """Validated values (defaults for missing names) as attributes; no ROS needed."""
+    return SimpleNamespace(**{p.name: p.convert(values.get(p.name, p.default)) for p in specs})
+
+
+def declare(node, specs: Sequence[Param], allow_unknown: bool = False) -> SimpleNamespace:
+    """Declare every row on ``node`` and return the validated values as attributes.
+
+    Raises :class:`ParameterError` for the first value that is not allowed, and for an override
+    whose name no row declares (unless ``allow_unknown``).
+    """
+    from rcl_interfaces.msg import ParameterDescriptor
+
+    values = {}
+    for p in specs:
+        desc = ParameterDescriptor(description=f"{p.description} [{p.allowed_text()}]",
+                                   dynamic_typing=True)
+        values[p.name] = node.declare_parameter(p.name, p.default, desc).value
+    if not allow_unknown:
+        known = {p.name for p in specs} | _ROS_OWN
+        overrides = getattr(node, "_parameter_overrides", {}) or {}
+        unknown = sorted(n for n in overrides if n not in known and not n.startswith("qos_overrides."))
+        if unknown:
+            raise ParameterError(unknown[0], overrides[unknown[0]].value,
+                                 "a declared parameter name: " + ", ".join(sorted(p.name for p in specs)))
+    return validate(specs, values)
+
+
+def describe(specs: Sequence[Param]) -> str:
+    """Markdown table of a spec table (docs/nodes.md is written from it)."""
+    rows = ["| parameter | default | allowed | meaning |", "|---|---|---|---|"]
+    for p in specs:
+        rows.append(f"| `{p.name}` | `{p.default!r}` | {p.allowed_text()} | {p.description} |")
+    return "\n".join(rows)
