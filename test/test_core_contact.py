@@ -2,7 +2,8 @@
 import numpy as np
 import pytest
 
-from deform_sim_ros.core import SceneError, Simulation, kernels as kn
+from deform_sim_ros.core import SceneError, Simulation
+from deform_sim_ros.core.contact import probe_force
 
 
 @pytest.fixture(scope="module")
@@ -41,11 +42,9 @@ def test_pressing_the_sphere_gives_a_force_opposing_the_press_that_grows_with_de
 
 
 def test_contact_force_is_continuous_as_the_tool_slides_across_vertices_and_edges(sphere):
-    sphere.reset()
     x = np.array(sphere.rest_positions)
-    f = np.zeros_like(x)
-    out = np.zeros(3)
     R, r = sphere.scene.body.radius, sphere.scene.contact.probe_radius
+    kc = sphere.scene.contact.stiffness
     # slide at 2 mm penetration along a great-circle arc through the top vertex, 20 µm a step,
     # crossing vertices, edges and face interiors
     angles = np.linspace(-0.15, 0.15, 1501)
@@ -53,11 +52,8 @@ def test_contact_force_is_continuous_as_the_tool_slides_across_vertices_and_edge
     for a in angles:
         direction = np.array([np.sin(a), 0.3 * np.sin(a), np.cos(a)])
         direction /= np.linalg.norm(direction)
-        prm = sphere._prm.copy()
-        prm[kn.P_PROBE:kn.P_PROBE + 3] = (R + r - 0.002) * direction
-        f[:] = 0
-        kn.contact_forces(x, f, sphere.faces, prm, True, out, np.zeros((0, 3, 3)))
-        F.append(out.copy())
+        out, f = probe_force(x, sphere.faces, (R + r - 0.002) * direction, r, kc, closed=True)
+        F.append(out)
     F = np.array(F)
     mag = np.linalg.norm(F, axis=1)
     assert mag.min() > 0.5 * mag.mean()

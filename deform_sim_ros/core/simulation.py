@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import kernels as kn
+from .constraints import select_pins
 from .errors import SceneError, SimulationDiverged
 from .grid import grid_faces, grid_positions, grid_springs
 from .icosphere import icosphere
@@ -126,25 +127,7 @@ class Simulation:
         self._mass.setflags(write=False)
 
     def _build_pins(self, s: Scene):
-        n = len(self._X)
-        pinned = np.zeros(n, bool)
-        for k, p in enumerate(s.pins):
-            where = f"constraints.pin[{k}]"
-            for i in p.indices:
-                if i >= n:
-                    raise SceneError(f"{where}.indices", i, f"a vertex index below {n}")
-                pinned[i] = True
-            for r, c in p.grid:
-                if s.body.shape != "grid":
-                    raise SceneError(f"{where}.grid", [r, c], "grid pins only on a grid body")
-                R, C = s.body.rows, s.body.cols
-                if not (-R <= r < R and -C <= c < C):
-                    raise SceneError(f"{where}.grid", [r, c], f"row in [-{R}, {R - 1}], col in [-{C}, {C - 1}]")
-                pinned[(r % R) * C + (c % C)] = True
-            if p.below_z is not None:
-                pinned |= self._X[:, 2] < p.below_z
-            if p.above_z is not None:
-                pinned |= self._X[:, 2] > p.above_z
+        pinned = select_pins(s, self._X)
         if s.model.type == "navier_fd" and not pinned.any() and s.floor is None:
             raise SceneError("constraints", "no pin and no floor",
                              "a pin or a floor for a navier_fd body (the stencil is translation invariant: "
