@@ -12,10 +12,13 @@ Parameters (validated at start; a bad value stops the node naming it):
   queue_depth (int)        subscription history depth (keep_last), messages
   compression (string)     zstd | lz4 | none (MCAP chunk compression)
   chunk_size (int)         bytes per chunk; chunk_interval_s (double) s per chunk at most
+  poll_period_s (double)   s between takes of the queued messages (0 < s <= 0.1)
   custom_data (string[])   'key=value' pairs stored in metadata.yaml custom_data (e.g. scene=sphere)
 
 Messages are taken serialized (`raw=True`) and written as received: no deserialisation. Log time
-(= publish time in the bag) is the receive time on the node's clock, ns. The subscription QoS
+(= publish time in the bag) is the receive time, ns: the DDS reception stamp (system clock), or
+the node's clock under use_sim_time. Subscriptions are polled every poll_period_s (steady
+time) and drained: one take per message instead of one executor round per message. The subscription QoS
 follows the publishers (reliable only if all offer reliable, transient_local only if all do),
 and their offered profiles are stored, as rosbag2 does. SIGINT or SIGTERM closes the bag
 (summary, footer, metadata.yaml) and exits 0 with a one-line summary on stdout.
@@ -41,6 +44,10 @@ def message_class(type_name: str):
     return getattr(importlib.import_module(f"{pkg}.{ns}"), name)
 
 
+def _never_called(_msg):  # subscriptions are drained by Recorder._poll, never spun
+    raise AssertionError("recorder subscriptions are polled, not executed")
+
+
 def default_output() -> str:
     return "bags/session_" + datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
 
@@ -49,6 +56,7 @@ def _make_node_class():
     from rclpy.node import Node
     from rclpy.parameter import Parameter
     from rclpy import qos as rqos
+    from rclpy.clock import Clock, ClockType
     from rclpy.exceptions import ParameterUninitializedException
 
     from ..bag import BagWriter, qos as bag_qos
@@ -67,10 +75,11 @@ def _make_node_class():
             self.declare_parameter("compression", "zstd")
             self.declare_parameter("chunk_size", 1024 * 1024)
             self.declare_parameter("chunk_interval_s", 0.5)
+            self.declare_parameter("poll_period_s", 0.005)
             self.declare_parameter("custom_data", Parameter.Type.STRING_ARRAY)
             p = {name: self.get_parameter(name).value for name in (
                 "topics", "all_topics", "output", "overwrite", "discovery_period_s", "queue_depth",
-                "compression", "chunk_size", "chunk_interval_s")}
+                "compression", "chunk_size", "chunk_interval_s", "poll_period_s")}
             try:
                 p["custom_data"] = self.get_parameter("custom_data").value
             except ParameterUninitializedException:
@@ -84,6 +93,8 @@ def _make_node_class():
                 raise ParameterError("topics: empty list and all_topics false: nothing to record")
             if not p["discovery_period_s"] > 0:
                 raise ParameterError(f"discovery_period_s: {p['discovery_period_s']!r}, must be > 0 s")
+            if not 0 < p["poll_period_s"] <= 0.1:
+                raise ParameterError(f"poll_period_s: {p['poll_period_s']!r}, allowed 0 < s <= 0.1")
             if int(p["queue_depth"]) < 1:
                 raise ParameterError(f"queue_depth: {p['queue_depth']!r}, must be >= 1")
             if p["compression"] not in ("zstd", "lz4", "none"):
@@ -105,13 +116,21 @@ def _make_node_class():
                                     chunk_interval_s=float(p["chunk_interval_s"]), custom_data=custom)
             self._rqos = rqos
             self._bag_qos = bag_qos
-            self._subs = {}
+            self._subs = {}      # topic -> (subscription, message class) or None (skipped)
+            # Subscriptions live on a second node that no executor spins: a steady timer takes
+            # every queued message from all of them, so a 1 kHz topic costs one take per
+            # message, not one executor round per message.
+            self._sub_node = Node(f"_{self.get_name()}_subscriptions", namespace=self.get_namespace(),
+                                  context=self.context, start_parameter_services=False,
+                                  enable_rosout=False)
             self._use_clock = self.get_parameter("use_sim_time").value
             self._clock = self.get_clock()
             try:
                 self._discover()
                 self.create_timer(float(p["discovery_period_s"]), self._discover)
                 self.create_timer(float(p["chunk_interval_s"]) / 2, self.writer.flush_if_due)
+                self.create_timer(float(p["poll_period_s"]), self._poll,
+                                  clock=Clock(clock_type=ClockType.STEADY_TIME))
             except BaseException:
                 self.writer.close()
                 raise
@@ -156,15 +175,34 @@ def _make_node_class():
                     self._subs[name] = None
                     self.get_logger().error(f"{name}: cannot record {type_name}: {exc}")
                     continue
-                write, now = self.writer.write, self._now
-
-                def on_message(data, topic=name):
-                    t = now()
-                    write(topic, data, t, t)
-
-                self._subs[name] = self.create_subscription(cls, name, on_message, qos, raw=True)
+                sub = self._sub_node.create_subscription(cls, name, _never_called, qos, raw=True)
+                self._subs[name] = (sub, cls)
                 self.get_logger().info(f"recording {name} [{type_name}] "
                                        f"{'reliable' if reliable else 'best_effort'}")
+
+        def _stamp(self, info) -> int:
+            if self._use_clock:
+                return self._clock.now().nanoseconds
+            t = info.get("received_timestamp", 0) if isinstance(info, dict) else 0
+            return t if t > 0 else time.time_ns()
+
+        def _poll(self):
+            """Take and write everything queued on every subscription (at most queue_depth
+            per topic per call). Log time: the DDS receive time (system clock, ns), or the
+            node clock under use_sim_time."""
+            write, stamp, batch = self.writer.write, self._stamp, self.queue_depth
+            for topic, entry in list(self._subs.items()):
+                if entry is None:
+                    continue
+                sub, cls = entry
+                with sub.handle:
+                    take = sub.handle.take_message
+                    for _ in range(batch):
+                        got = take(cls, True)
+                        if got is None:
+                            break
+                        t = stamp(got[1])
+                        write(topic, got[0], t, t)
 
         @staticmethod
         def _policy(value, enum_cls):
@@ -173,16 +211,16 @@ def _make_node_class():
             except (ValueError, TypeError):
                 return value
 
-        def _now(self) -> int:
-            if self._use_clock:
-                return self._clock.now().nanoseconds
-            return time.time_ns()
-
         def close(self):
             """Stop recording and finalise the bag; returns its metadata."""
-            for sub in list(self._subs.values()):
-                if sub is not None:
-                    self.destroy_subscription(sub)
+            if not self.writer.closed:
+                try:
+                    self._poll()  # what arrived since the last poll
+                except Exception as exc:  # context already shut down: keep what we have
+                    self.get_logger().warning(f"last poll failed: {exc}")
+            for entry in list(self._subs.values()):
+                if entry is not None:
+                    self._sub_node.destroy_subscription(entry[0])
             self._subs = {k: None for k in self._subs}
             return self.writer.close()
 
@@ -220,6 +258,7 @@ def main(args=None) -> int:
         if node is not None:
             md = node.close()
             print(summary_line(md, node.writer.path), flush=True)
+            node._sub_node.destroy_node()
             node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
