@@ -36,7 +36,8 @@ P_LM = 22          # λ + μ, Pa
 P_DMAX = 23        # divergence bound on |x − X|, m
 P_LREST = 24       # longest rest edge of a face, m
 P_DISP = 25        # largest |x − X| after the last step, m (kept by the step kernel)
-P_SIZE = 26
+P_FOUT = 26        # output: force on the probe averaged over the last step (3), N
+P_SIZE = 29
 
 # --- flg indices -----------------------------------------------------------------------------
 F_SPRINGS, F_NAVIER, F_GRAVITY, F_DRAG, F_PROBE, F_POLE, F_FLOOR, F_CLOSED, F_DAMP = range(9)
@@ -219,41 +220,36 @@ def spring_forces(x, v, f, sp_idx, sp_par):
 
 
 @njit(cache=True, nogil=True, fastmath=FAST)
-def navier_forces(x, f, X, nv_ptr, nv_idx, nv_w, nv_u, mu, lm):
+def navier_forces(x, f, nv_e, nv_p, mu, lm):
     """Paper eqs. 1–3 with the restoring sign, as forces f_i = V_i·(μ Δd + (λ+μ) ∇(∇·d))_i.
 
-    ``nv_w[k] = V_i · 2 / (Σ_j l_ij · l_ij)`` for the k-th neighbour j of i (m²),
-    ``nv_u[k] = u_ij``, d = x − X; f += (N).
+    One pass over the undirected edges (i, j): with δ = d_j − d_i = (x_j − x_i) − (X_j − X_i),
+    g = μ δ + (λ+μ)(δ·u_ij) u_ij is shared by both ends (u_ji = −u_ij leaves the projection
+    term's sign unchanged), so f_i += w_ij g and f_j −= w_ji g, with
+    w_ij = V_i · 2 / (Σ_k l_ik · l_ij) (m²). ``nv_e`` (E,2) holds (i, j); ``nv_p`` (E,8) holds
+    X_j − X_i (3, m), u_ij (3), w_ij, w_ji. f += (N).
     """
-    n = x.shape[0]
-    d = np.empty_like(x)
-    for i in range(n):
-        d[i, 0] = x[i, 0] - X[i, 0]
-        d[i, 1] = x[i, 1] - X[i, 1]
-        d[i, 2] = x[i, 2] - X[i, 2]
-    for i in range(n):
-        d0, d1, d2 = d[i, 0], d[i, 1], d[i, 2]
-        fx = 0.0
-        fy = 0.0
-        fz = 0.0
-        for k in range(nv_ptr[i], nv_ptr[i + 1]):
-            j = nv_idx[k]
-            ddx = d[j, 0] - d0
-            ddy = d[j, 1] - d1
-            ddz = d[j, 2] - d2
-            ux, uy, uz = nv_u[k, 0], nv_u[k, 1], nv_u[k, 2]
-            proj = lm * (ddx * ux + ddy * uy + ddz * uz)
-            w = nv_w[k]
-            fx += w * (mu * ddx + proj * ux)
-            fy += w * (mu * ddy + proj * uy)
-            fz += w * (mu * ddz + proj * uz)
-        f[i, 0] += fx
-        f[i, 1] += fy
-        f[i, 2] += fz
+    for e in range(nv_e.shape[0]):
+        i, j = nv_e[e, 0], nv_e[e, 1]
+        ddx = x[j, 0] - x[i, 0] - nv_p[e, 0]
+        ddy = x[j, 1] - x[i, 1] - nv_p[e, 1]
+        ddz = x[j, 2] - x[i, 2] - nv_p[e, 2]
+        ux, uy, uz = nv_p[e, 3], nv_p[e, 4], nv_p[e, 5]
+        proj = lm * (ddx * ux + ddy * uy + ddz * uz)
+        gx = mu * ddx + proj * ux
+        gy = mu * ddy + proj * uy
+        gz = mu * ddz + proj * uz
+        wi, wj = nv_p[e, 6], nv_p[e, 7]
+        f[i, 0] += wi * gx
+        f[i, 1] += wi * gy
+        f[i, 2] += wi * gz
+        f[j, 0] -= wj * gx
+        f[j, 1] -= wj * gy
+        f[j, 2] -= wj * gz
 
 
 @njit(cache=True, nogil=True)
-def total_forces(x, v, f, X, mass, sp_idx, sp_par, nv_ptr, nv_idx, nv_w, nv_u, faces, prm, flg, probe_out, jac):
+def total_forces(x, v, f, X, mass, sp_idx, sp_par, nv_e, nv_p, faces, prm, flg, probe_out, jac):
     """f ← Σ of the scene's force components at state (x, v) (paper eq. 6). N."""
     n = x.shape[0]
     gx, gy, gz = prm[P_G], prm[P_G + 1], prm[P_G + 2]
@@ -288,7 +284,7 @@ def total_forces(x, v, f, X, mass, sp_idx, sp_par, nv_ptr, nv_idx, nv_w, nv_u, f
     if flg[F_SPRINGS] != 0:
         spring_forces(x, v, f, sp_idx, sp_par)
     if flg[F_NAVIER] != 0:
-        navier_forces(x, f, X, nv_ptr, nv_idx, nv_w, nv_u, prm[P_MU], prm[P_LM])
+        navier_forces(x, f, nv_e, nv_p, prm[P_MU], prm[P_LM])
     if flg[F_PROBE] != 0:
         contact_forces(x, f, faces, prm, flg[F_CLOSED] != 0, probe_out, jac)
     else:
@@ -363,14 +359,21 @@ def check_state(x, X, dmax, prm):
 
 
 @njit(cache=True, nogil=True)
-def step_explicit(method, n_steps, n_sub, h, x, v, f, X, mass, inv_mass, sp_idx, sp_par,
-                  nv_ptr, nv_idx, nv_w, nv_u, faces, prm, flg, probe_out, scratch):
+def step_explicit(method, n_steps, n_sub, h, xv, X, mm, sp_idx, sp_par, nv_e, nv_p, faces, prm, flg, scratch):
     """Advance ``n_steps`` steps of ``n_sub`` substeps of size ``h`` (s) in place.
 
-    ``probe_out`` receives the probe force averaged over the last step's substeps (N).
-    ``scratch`` is (7, N, 3) work space for RK4 (and the probe force of a stage in row 0 of
-    column 0..2 of the last slab). Returns (status, steps completed).
+    ``xv`` is (2,N,3): positions (m) and velocities (m/s); ``mm`` is (2,N): masses (kg) and
+    inverse masses (0 for pinned). ``prm[P_FOUT:P_FOUT+3]`` receives the probe force averaged
+    over the last step's substeps (N). ``scratch`` is (7,N,3) work space: RK4 stages in rows
+    0–5, forces in row 6. Few, packed arguments keep the call overhead low (numba unboxes each
+    array argument on every call). Returns (status, steps completed).
     """
+    x = xv[0]
+    v = xv[1]
+    mass = mm[0]
+    inv_mass = mm[1]
+    f = scratch[6]
+    probe_out = prm[P_FOUT:P_FOUT + 3]
     n = x.shape[0]
     pf = np.zeros(3)
     acc = np.zeros(3)
@@ -379,15 +382,21 @@ def step_explicit(method, n_steps, n_sub, h, x, v, f, X, mass, inv_mass, sp_idx,
         acc[:] = 0.0
         for _ in range(n_sub):
             if method == M_SYMPLECTIC:               # paper eqs. 9–11: v += a h; x += v_new h
-                total_forces(x, v, f, X, mass, sp_idx, sp_par, nv_ptr, nv_idx, nv_w, nv_u, faces, prm, flg, pf, nojac)
+                total_forces(x, v, f, X, mass, sp_idx, sp_par, nv_e, nv_p, faces, prm, flg, pf, nojac)
                 for i in range(n):
-                    im = inv_mass[i]
-                    for k in range(3):
-                        v[i, k] += h * f[i, k] * im
-                        x[i, k] += h * v[i, k]
+                    him = h * inv_mass[i]
+                    v0_ = xv[1, i, 0] + him * f[i, 0]
+                    v1_ = xv[1, i, 1] + him * f[i, 1]
+                    v2_ = xv[1, i, 2] + him * f[i, 2]
+                    xv[1, i, 0] = v0_
+                    xv[1, i, 1] = v1_
+                    xv[1, i, 2] = v2_
+                    xv[0, i, 0] += h * v0_
+                    xv[0, i, 1] += h * v1_
+                    xv[0, i, 2] += h * v2_
                 acc += pf
             elif method == M_FORWARD:                # x += v_old h; v += a h
-                total_forces(x, v, f, X, mass, sp_idx, sp_par, nv_ptr, nv_idx, nv_w, nv_u, faces, prm, flg, pf, nojac)
+                total_forces(x, v, f, X, mass, sp_idx, sp_par, nv_e, nv_p, faces, prm, flg, pf, nojac)
                 for i in range(n):
                     im = inv_mass[i]
                     for k in range(3):
@@ -408,7 +417,7 @@ def step_explicit(method, n_steps, n_sub, h, x, v, f, X, mass, inv_mass, sp_idx,
                 xs[:, :] = x
                 vs[:, :] = v
                 for stage in range(4):
-                    total_forces(xs, vs, f, X, mass, sp_idx, sp_par, nv_ptr, nv_idx, nv_w, nv_u, faces, prm, flg, pf, nojac)
+                    total_forces(xs, vs, f, X, mass, sp_idx, sp_par, nv_e, nv_p, faces, prm, flg, pf, nojac)
                     wgt = 1.0 if (stage == 0 or stage == 3) else 2.0
                     acc += pf * (wgt / 6.0)
                     frac = 0.5 if stage < 2 else 1.0

@@ -39,6 +39,22 @@ class State:
     def copy(self) -> "State":
         return State(self.x.copy(), self.v.copy(), self.steps, self.probe.copy())
 
+    @staticmethod
+    def packed(x, v, probe_out) -> "State":
+        """A state whose x, v live in one (2,N,3) buffer (``state.xv``) for the step kernel."""
+        xv = np.empty((2,) + x.shape)
+        xv[0], xv[1] = x, v
+        st = State(xv[0], xv[1], 0, probe_out)
+        st.xv = xv
+        return st
+
+    def load(self, other: "State") -> None:
+        """Copy ``other`` into this state's own arrays (they stay the same objects)."""
+        np.copyto(self.x, other.x)
+        np.copyto(self.v, other.v)
+        np.copyto(self.probe, other.probe)
+        self.steps = other.steps
+
 
 def _vertex_areas(x, faces):
     a, b, c = x[faces[:, 0]], x[faces[:, 1]], x[faces[:, 2]]
@@ -66,10 +82,15 @@ class Simulation:
         self._build_kernel_args(scene)
         self._configure_integrator(scene)
         self._rest_state = self._initial_state(scene)
-        self._state = self._rest_state.copy()
+        # the live state's arrays are the ones the kernel steps, for good (see State.load)
+        self._state = State.packed(self._rest_state.x, self._rest_state.v, self._prm[kn.P_FOUT:kn.P_FOUT + 3])
         self._good = self._state.copy()
         kn.check_state(self._state.x, self._X, self._prm[kn.P_DMAX], self._prm)
         self._since_snapshot = 0
+        st = self._state
+        self._explicit_code = EXPLICIT.get(self.method, -1)
+        a = self._model_args   # X, mass, inv_mass, sp_idx, sp_par, nv_e, nv_p, faces, prm, flg
+        self._kernel_tail = (self.substeps, self.h, st.xv, a[0], self._mm, *a[3:], self._scratch)
 
     # ------------------------------------------------------------------ build
     def _build_body(self, s: Scene):
@@ -178,14 +199,15 @@ class Simulation:
             nv = self._navier
             prm[kn.P_MU] = nv.mu
             prm[kn.P_LM] = nv.lam + nv.mu
-            nv_args = (nv.indptr, nv.indices, nv.weight, np.ascontiguousarray(nv.u))
+            nv_args = nv.edge_arrays()
         else:
-            nv_args = (np.zeros(len(self._X) + 1, np.int64), np.zeros(0, np.int32), np.zeros(0), np.zeros((0, 3)))
+            nv_args = (np.zeros((0, 2), np.int32), np.zeros((0, 8)))
         self._prm, self._flg = prm, flg
         self._model_args = (self._X, self._mass, self._inv_mass, sp_idx, sp_par) + nv_args + (self._faces, prm, flg)
         n = len(self._X)
-        self._f = np.zeros((n, 3))
-        self._scratch = np.zeros((6, n, 3)) if s.integrator.method == "rk4" else np.zeros((6, 0, 3))
+        self._scratch = np.zeros((7, n, 3))      # RK4 stages in rows 0–5, forces in row 6
+        self._f = self._scratch[6]
+        self._mm = np.stack([self._mass, self._inv_mass])
 
     def linear_stiffness(self):
         """K = ∂f/∂x at rest (3N×3N sparse, N/m): springs at rest length plus Navier's stencil."""
@@ -322,8 +344,7 @@ class Simulation:
             self._snapshot()
         st = self._state
         if self._implicit is None:
-            status, done = kn.step_explicit(EXPLICIT[self.method], n, self.substeps, self.h, st.x, st.v, self._f,
-                                            *self._model_args, st.probe, self._scratch)
+            status, done = kn.step_explicit(self._explicit_code, n, *self._kernel_tail)
         else:
             status, done = self._step_implicit(n)
         if status != kn.S_OK:
@@ -344,8 +365,7 @@ class Simulation:
             for _ in range(self.substeps):
                 jac = self._implicit.contact_jac
                 jac[:] = 0.0
-                kn.total_forces(st.x, st.v, self._f, a[0], a[1], a[3], a[4], a[5], a[6], a[7], a[8], a[9],
-                                            a[10], a[11], pf, jac)
+                kn.total_forces(st.x, st.v, self._f, a[0], a[1], a[3], a[4], a[5], a[6], a[7], a[8], a[9], pf, jac)
                 acc += pf
                 self._implicit.step(st.x, st.v, self._f, contact=bool(self._flg[kn.F_PROBE]) and np.any(jac))
                 kn.apply_colliders(st.x, st.v, self._inv_mass, self._prm, self._flg)
@@ -360,13 +380,13 @@ class Simulation:
         self._since_snapshot = 0
 
     def _restore(self):
-        self._state = self._good.copy()
+        self._state.load(self._good)
         self._since_snapshot = 0
         kn.check_state(self._state.x, self._X, self._prm[kn.P_DMAX], self._prm)
 
     def reset(self) -> None:
         """Back to the scene's initial state, probe removed, time 0."""
-        self._state = self._rest_state.copy()
+        self._state.load(self._rest_state)
         self._good = self._state.copy()
         kn.check_state(self._state.x, self._X, self._prm[kn.P_DMAX], self._prm)
         self._since_snapshot = 0
@@ -380,7 +400,7 @@ class Simulation:
     def set_state(self, state: State) -> None:
         if state.x.shape != self._X.shape or state.v.shape != self._X.shape:
             raise ValueError(f"state: got shapes {state.x.shape}, {state.v.shape}; allowed: {self._X.shape}")
-        self._state = state.copy()
+        self._state.load(state)
         kn.check_state(self._state.x, self._X, self._prm[kn.P_DMAX], self._prm)
         self._snapshot()
 
