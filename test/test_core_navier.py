@@ -36,7 +36,7 @@ def test_the_compiled_stencil_matches_the_reference_and_the_matrix():
     v, st = stencil(lam=2.0, mu=0.7)
     d = np.random.default_rng(1).normal(scale=1e-3, size=v.shape)
     f = np.zeros_like(v)
-    kn.navier_forces(v + d, f, *st.edge_arrays(), st.mu, st.lam + st.mu)
+    kn.navier_forces(v + d, f, v, *st.edge_arrays(), st.mu, st.lam + st.mu)
     ref = st.forces(d)
     np.testing.assert_allclose(f, ref, rtol=1e-9, atol=1e-15)
     np.testing.assert_allclose((st.stiffness_matrix() @ d.reshape(-1)).reshape(-1, 3), ref, rtol=1e-9, atol=1e-15)

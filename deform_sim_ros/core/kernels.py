@@ -220,26 +220,27 @@ def spring_forces(x, v, f, sp_idx, sp_par):
 
 
 @njit(cache=True, nogil=True, fastmath=FAST)
-def navier_forces(x, f, nv_e, nv_p, mu, lm):
+def navier_forces(x, f, X, nv_e, nv_p, mu, lm):
     """Paper eqs. 1–3 with the restoring sign, as forces f_i = V_i·(μ Δd + (λ+μ) ∇(∇·d))_i.
 
-    One pass over the undirected edges (i, j): with δ = d_j − d_i = (x_j − x_i) − (X_j − X_i),
+    One pass over the undirected edges (i, j): with δ = d_j − d_i, d = x − X (computed as
+    (x_j − X_j) − (x_i − X_i) so that the rest state is an exact equilibrium),
     g = μ δ + (λ+μ)(δ·u_ij) u_ij is shared by both ends (u_ji = −u_ij leaves the projection
     term's sign unchanged), so f_i += w_ij g and f_j −= w_ji g, with
-    w_ij = V_i · 2 / (Σ_k l_ik · l_ij) (m²). ``nv_e`` (E,2) holds (i, j); ``nv_p`` (E,8) holds
-    X_j − X_i (3, m), u_ij (3), w_ij, w_ji. f += (N).
+    w_ij = V_i · 2 / (Σ_k l_ik · l_ij) (m²). ``nv_e`` (E,2) holds (i, j); ``nv_p`` (E,5) holds
+    u_ij (3), w_ij, w_ji. f += (N).
     """
     for e in range(nv_e.shape[0]):
         i, j = nv_e[e, 0], nv_e[e, 1]
-        ddx = x[j, 0] - x[i, 0] - nv_p[e, 0]
-        ddy = x[j, 1] - x[i, 1] - nv_p[e, 1]
-        ddz = x[j, 2] - x[i, 2] - nv_p[e, 2]
-        ux, uy, uz = nv_p[e, 3], nv_p[e, 4], nv_p[e, 5]
+        ddx = (x[j, 0] - X[j, 0]) - (x[i, 0] - X[i, 0])
+        ddy = (x[j, 1] - X[j, 1]) - (x[i, 1] - X[i, 1])
+        ddz = (x[j, 2] - X[j, 2]) - (x[i, 2] - X[i, 2])
+        ux, uy, uz = nv_p[e, 0], nv_p[e, 1], nv_p[e, 2]
         proj = lm * (ddx * ux + ddy * uy + ddz * uz)
         gx = mu * ddx + proj * ux
         gy = mu * ddy + proj * uy
         gz = mu * ddz + proj * uz
-        wi, wj = nv_p[e, 6], nv_p[e, 7]
+        wi, wj = nv_p[e, 3], nv_p[e, 4]
         f[i, 0] += wi * gx
         f[i, 1] += wi * gy
         f[i, 2] += wi * gz
@@ -284,7 +285,7 @@ def total_forces(x, v, f, X, mass, sp_idx, sp_par, nv_e, nv_p, faces, prm, flg, 
     if flg[F_SPRINGS] != 0:
         spring_forces(x, v, f, sp_idx, sp_par)
     if flg[F_NAVIER] != 0:
-        navier_forces(x, f, nv_e, nv_p, prm[P_MU], prm[P_LM])
+        navier_forces(x, f, X, nv_e, nv_p, prm[P_MU], prm[P_LM])
     if flg[F_PROBE] != 0:
         contact_forces(x, f, faces, prm, flg[F_CLOSED] != 0, probe_out, jac)
     else:

@@ -52,7 +52,6 @@ class NavierStencil:
     u: NDArray[np.float64]        # (nnz,3) unit rest edge directions u_ij
     mu: float
     lam: float
-    rest: NDArray[np.float64] | None = None
 
     @staticmethod
     def build(rest: NDArray, edges: NDArray, volume: NDArray, lam: float, mu: float, sign: float = 1.0):
@@ -71,11 +70,10 @@ class NavierStencil:
         sum_l = np.add.reduceat(length, indptr[:-1]) if len(length) else np.zeros(n)
         sum_l = np.where(np.diff(indptr) > 0, sum_l, 1.0)
         w = sign * volume[row] * 2.0 / (sum_l[row] * length)
-        return NavierStencil(indptr.astype(np.int64), indices.astype(np.int32), w, e / length[:, None], float(mu), float(lam),
-                             np.asarray(rest, dtype=np.float64))
+        return NavierStencil(indptr.astype(np.int64), indices.astype(np.int32), w, e / length[:, None], float(mu), float(lam))
 
     def edge_arrays(self):
-        """Per undirected edge (i < j): indices (E,2) int32 and (E,8) [X_j − X_i, u_ij, w_ij, w_ji]."""
+        """Per undirected edge (i < j): indices (E,2) int32 and (E,5) [u_ij, w_ij, w_ji]."""
         n = len(self.indptr) - 1
         row = np.repeat(np.arange(n), np.diff(self.indptr))
         col = self.indices.astype(np.int64)
@@ -83,15 +81,11 @@ class NavierStencil:
         key = row * n + col
         order = np.argsort(key)
         rev = order[np.searchsorted(key[order], col[fwd] * n + row[fwd])]   # position of (j, i)
-        i, j = row[fwd], col[fwd]
-        u = self.u[fwd]                                                        # (X_i − X_j)/l
-        length = np.linalg.norm(self.rest[j] - self.rest[i], axis=1) if self.rest is not None else None
-        par = np.empty((len(fwd), 8))
-        par[:, 0:3] = -u * length[:, None]
-        par[:, 3:6] = u
-        par[:, 6] = self.weight[fwd]
-        par[:, 7] = self.weight[rev]
-        return np.stack([i, j], axis=1).astype(np.int32), par
+        par = np.empty((len(fwd), 5))
+        par[:, 0:3] = self.u[fwd]                                             # (X_i − X_j)/l
+        par[:, 3] = self.weight[fwd]
+        par[:, 4] = self.weight[rev]
+        return np.stack([row[fwd], col[fwd]], axis=1).astype(np.int32), par
 
     def stiffness_matrix(self) -> sp.csr_matrix:
         """K (3N×3N, N/m) with f = K d; not symmetric in general (the stencil weights are not)."""

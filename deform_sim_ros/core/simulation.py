@@ -201,7 +201,7 @@ class Simulation:
             prm[kn.P_LM] = nv.lam + nv.mu
             nv_args = nv.edge_arrays()
         else:
-            nv_args = (np.zeros((0, 2), np.int32), np.zeros((0, 8)))
+            nv_args = (np.zeros((0, 2), np.int32), np.zeros((0, 5)))
         self._prm, self._flg = prm, flg
         self._model_args = (self._X, self._mass, self._inv_mass, sp_idx, sp_par) + nv_args + (self._faces, prm, flg)
         n = len(self._X)
