@@ -1,0 +1,17 @@
+# operator_demo parameters: a scripted operator publishing /operator/pose at 1 kHz.
+operator_demo:
+  ros__parameters:
+    scene: sphere                    # geometry source (shipped scene name or path)
+    motion: auto                     # auto | press | stroke | push_flag | hold
+    rate_hz: 1000.0                  # Hz
+    duration_s: 0.0                  # s, 0 = forever
+    depth: 0.01                      # m below the rest surface (flag: behind the cloth)
+    clearance: 0.02                  # m above the surface at the start of a cycle
+    period: 2.0                      # s per cycle
+    stroke_angle: 0.5                # rad, half-arc of a stroke
+    flag_point: [0.10, 0.0, 0.75]    # m, where push_flag pushes the hanging flag
+    settle_s: 1.0                    # s before the first push (the flag falls and hangs)
+    device_scale: 1.0                # probe_node's scale and offset, to aim in the world
+    device_offset: [0.0, 0.0, 0.0]
+    frame_id: device
+    executor: events

@@ -1,0 +1,21 @@
+# probe_node parameters (ros2 run deform_sim_ros probe_node --ros-args --params-file config/probe.yaml)
+# Device frame → world: p_w = clamp_box(offset + scale · R(rotation) · p_d). Units SI (REP 103).
+probe_node:
+  ros__parameters:
+    scale: 1.0                       # world m per device m
+    offset: [0.0, 0.0, 0.0]          # m, world position of the device origin
+    rotation_rpy: [0.0, 0.0, 0.0]    # rad, device → world (or rotation_xyzw: [x, y, z, w])
+    workspace_min: [-1.0, -1.0, -1.0]   # m, world workspace box
+    workspace_max: [1.0, 1.0, 1.5]
+    force_scale: 1.0                 # device N per world N
+    max_force_n: 3.3                 # N, saturation (Geomagic Touch peak force)
+    max_force_rate_n_per_s: 500.0    # N/s, limit of the change of the feedback force
+    stale_timeout_s: 0.1             # s without operator pose or wrench → zero feedback, probe holds
+    max_speed_mps: 2.0               # m/s, faster device motion is rejected as a jump
+    world_frame: world
+    device_frame: device
+    wrench_command_topic: ""         # e.g. /phantom/force_feedback (geometry_msgs/Wrench); empty: off
+    vector3_command_topic: ""        # e.g. /device/force_cmd (geometry_msgs/Vector3); empty: off
+    watchdog_rate_hz: 200.0
+    diagnostics_rate_hz: 1.0
+    executor: events                 # events | single

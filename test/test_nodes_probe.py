@@ -1,0 +1,188 @@
+"""probe_node on a real DDS graph (loopback, a domain per test): the test plays both the
+operator's device (/operator/pose) and the simulation (/probe/wrench)."""
+import math
+import signal
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rclpy")
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from geometry_msgs.msg import PoseStamped, Vector3, Wrench, WrenchStamped  # noqa: E402
+from std_srvs.srv import SetBool  # noqa: E402
+
+from conftest import group_alive, wait_until  # noqa: E402
+
+pytestmark = pytest.mark.timeout(180)
+
+
+def _pose(x, y, z, stamp_ns=None):
+    m = PoseStamped()
+    m.header.frame_id = "device"
+    if stamp_ns is not None:
+        m.header.stamp.sec, m.header.stamp.nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    m.pose.position.x, m.pose.position.y, m.pose.position.z = float(x), float(y), float(z)
+    m.pose.orientation.w = 1.0
+    return m
+
+
+def _wrench(fx, fy, fz, stamp_ns=0):
+    m = WrenchStamped()
+    m.header.frame_id = "world"
+    m.header.stamp.sec, m.header.stamp.nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    m.wrench.force.x, m.wrench.force.y, m.wrench.force.z = float(fx), float(fy), float(fz)
+    return m
+
+
+class Rig:
+    """Test-side device + simulation for one probe_node process."""
+
+    def __init__(self, graph):
+        self.g = graph
+        self.pose_pub = graph.publisher("/operator/pose", PoseStamped)
+        self.wrench_pub = graph.publisher("/probe/wrench", WrenchStamped)
+        self.probe = graph.collect("/probe/pose", PoseStamped)
+        self.fb = graph.collect("/operator/force_feedback", WrenchStamped)
+        self.diag = graph.collect("/diagnostics", DiagnosticArray)
+        self.t_ns = time.time_ns()
+
+    def connected(self, node_proc, timeout=60.0):
+        node_proc.wait_for_log("ready", timeout)
+        wait_until(lambda: self.pose_pub.get_subscription_count() > 0
+                   and self.wrench_pub.get_subscription_count() > 0, timeout, what="probe_node subscriptions")
+        wait_until(lambda: self.g.node.count_publishers("/operator/force_feedback") > 0, timeout,
+                   what="probe_node publishers")
+
+    def stream(self, seconds, pose_fn=None, force_fn=None, dt=0.002):
+        """Publish device poses (pose_fn(i) → (x, y, z)) and world wrenches (force_fn(i) → f)."""
+        n = int(seconds / dt)
+        t0 = time.monotonic()
+        for i in range(n):
+            self.t_ns += int(dt * 1e9)
+            if pose_fn is not None:
+                self.pose_pub.publish(_pose(*pose_fn(i), stamp_ns=self.t_ns))
+            if force_fn is not None:
+                self.wrench_pub.publish(_wrench(*force_fn(i), stamp_ns=self.t_ns))
+            time.sleep(max(0.0, t0 + (i + 1) * dt - time.monotonic()))
+
+    def diag_values(self):
+        arrs = [m for _, m in self.g.snapshot(self.diag)]
+        for a in reversed(arrs):
+            for st in a.status:
+                if st.name.startswith("probe_node"):
+                    return {kv.key: kv.value for kv in st.values}
+        return None
+
+
+def _stop_cleanly(p):
+    rc = p.stop(signal.SIGINT, timeout=20)
+    assert rc == 0, p.text()[-3000:]
+    assert not group_alive(p.pid)
+
+
+def test_feedback_is_saturated_rotated_and_relayed_to_driver_topics(launch, graph):
+    p = launch("probe_node", params={"rotation_rpy": [0.0, 0.0, math.pi / 2], "max_force_n": 3.3,
+                                     "max_force_rate_n_per_s": 1.0e5,
+                                     "wrench_command_topic": "/touch/wrench_cmd",
+                                     "vector3_command_topic": "/touch/force_cmd"})
+    rig = Rig(graph)
+    wcmd = graph.collect("/touch/wrench_cmd", Wrench)
+    vcmd = graph.collect("/touch/force_cmd", Vector3)
+    rig.connected(p)
+    rng = np.random.default_rng(0)
+    big = rng.normal(scale=30.0, size=(2000, 3))
+    rig.stream(1.0, pose_fn=lambda i: (0.0, 0.0, 0.12), force_fn=lambda i: (0.0, 0.0, 0.0))
+    rig.stream(2.0, pose_fn=lambda i: (0.0, 0.0, 0.12), force_fn=lambda i: big[i % len(big)])
+    # a steady world +y force of 1 N: device x maps to world y, so the device feels +x
+    phase3_ns = rig.t_ns + 10_000_000
+    rig.stream(1.0, pose_fn=lambda i: (0.0, 0.0, 0.12), force_fn=lambda i: (0.0, 1.0, 0.0))
+    time.sleep(0.3)
+    fb = [m for _, m in graph.snapshot(rig.fb)]
+    assert len(fb) > 500
+    norms = np.array([math.sqrt(m.wrench.force.x ** 2 + m.wrench.force.y ** 2 + m.wrench.force.z ** 2) for m in fb])
+    assert norms.max() <= 3.3 + 1e-9
+    assert norms.max() > 3.2                                   # saturation was reached, not avoided
+    assert all(m.header.frame_id == "device" for m in fb)
+    # feedback carries the stamp of the wrench it answers (later ones are the stale watchdog's zeros)
+    steady = [m.wrench.force for m in fb
+              if phase3_ns < m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec <= rig.t_ns]
+    assert len(steady) > 100
+    assert all((f.x, f.y, f.z) == pytest.approx((1.0, 0.0, 0.0), abs=1e-9) for f in steady)
+    assert fb[-1].wrench.force.x == 0.0                       # and then the input went stale
+    wait_until(lambda: len(wcmd) > 100 and len(vcmd) > 100, 10, what="driver command topics")
+    assert max(math.sqrt(v.x ** 2 + v.y ** 2 + v.z ** 2) for _, v in graph.snapshot(vcmd)) <= 3.3 + 1e-9
+    assert any(w.force.x == pytest.approx(1.0) and w.force.y == pytest.approx(0.0, abs=1e-9)
+               for _, w in graph.snapshot(wcmd)[-200:])
+    _stop_cleanly(p)
+
+
+def test_stale_operator_input_drops_feedback_to_zero_and_the_probe_holds(launch, graph):
+    p = launch("probe_node", params={"stale_timeout_s": 0.1, "max_force_rate_n_per_s": 1.0e5})
+    rig = Rig(graph)
+    rig.connected(p)
+    rig.stream(1.5, pose_fn=lambda i: (0.0, 0.0, 0.1 - 1e-6 * i), force_fn=lambda i: (0.0, 0.0, 2.0))
+    live = [m.wrench.force.z for _, m in graph.snapshot(rig.fb)]
+    assert live and max(live) == pytest.approx(2.0)
+    n_probe = len(rig.probe)
+    t_stop = time.monotonic()
+    # the operator goes silent; the simulation keeps pressing with 2 N
+    rig.stream(1.0, force_fn=lambda i: (0.0, 0.0, 2.0))
+    late = [m.wrench.force.z for t, m in graph.snapshot(rig.fb) if t > t_stop + 0.5]
+    assert len(late) > 50 and all(f == 0.0 for f in late)
+    assert len(rig.probe) == n_probe                            # no new probe pose: it holds
+    # and the simulation going silent too: the watchdog keeps commanding zero
+    n_fb = len(rig.fb)
+    time.sleep(0.5)
+    assert len(rig.fb) > n_fb and all(m.wrench.force.z == 0.0 for _, m in graph.snapshot(rig.fb)[n_fb:])
+    wait_until(lambda: (rig.diag_values() or {}).get("stale") == "True", 10, what="stale in diagnostics")
+    _stop_cleanly(p)
+
+
+def test_nonfinite_and_jumping_poses_are_rejected_and_counted(launch, graph):
+    p = launch("probe_node", params={"max_speed_mps": 2.0})
+    rig = Rig(graph)
+    rig.connected(p)
+    good = lambda i: (0.001 * math.sin(i / 50.0), 0.0, 0.15)  # noqa: E731 - ≤ 0.01 m/s
+    rig.stream(1.0, pose_fn=good)
+    bad = [(math.nan, 0.0, 0.15), (0.0, math.inf, 0.15), (0.0, 0.0, -math.inf), (0.5, 0.0, 0.15),
+           (0.0, -0.3, 0.15)]
+    for b in bad:
+        rig.t_ns += 2_000_000
+        rig.pose_pub.publish(_pose(*b, stamp_ns=rig.t_ns))
+        time.sleep(0.002)
+    rig.stream(1.0, pose_fn=good)
+    time.sleep(0.3)
+    out = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z] for _, m in graph.snapshot(rig.probe)])
+    assert len(out) > 300
+    assert np.all(np.isfinite(out))
+    assert np.abs(out[:, 0]).max() <= 0.0011 and np.abs(out[:, 1]).max() == 0.0   # no jump passed on
+    wait_until(lambda: (rig.diag_values() or {}).get("rejected_jump") == "2", 10, what="jump count")
+    v = rig.diag_values()
+    assert v["rejected_nonfinite"] == "3"
+    assert "rejected" in p.text()                               # logged
+    _stop_cleanly(p)
+
+
+def test_clutch_lets_the_device_recentre_without_moving_the_probe(launch, graph):
+    p = launch("probe_node")
+    rig = Rig(graph)
+    rig.connected(p)
+    rig.stream(0.5, pose_fn=lambda i: (0.0, 0.0, 0.15), force_fn=lambda i: (0.0, 0.0, 1.0))
+    held = graph.snapshot(rig.probe)[-1][1].pose.position
+    r = graph.call(SetBool, "/probe_node/clutch", SetBool.Request(data=True))
+    assert r.success
+    n = len(rig.probe)
+    # device travels 5 cm at 0.1 m/s while disengaged: the probe does not follow, feedback is zero
+    rig.stream(0.5, pose_fn=lambda i: (0.0002 * i, 0.0, 0.15), force_fn=lambda i: (0.0, 0.0, 1.0))
+    assert len(rig.probe) == n
+    assert graph.snapshot(rig.fb)[-1][1].wrench.force.z == 0.0
+    assert graph.call(SetBool, "/probe_node/clutch", SetBool.Request(data=False)).success
+    # continue from where the device was (0.0498 m): the probe starts where it was held
+    rig.stream(0.5, pose_fn=lambda i: (0.0498 + 0.00002 * i, 0.0, 0.15), force_fn=lambda i: (0.0, 0.0, 1.0))
+    time.sleep(0.2)
+    after = [m.pose.position for _, m in graph.snapshot(rig.probe)[n:]]
+    assert len(after) > 100, "probe poses resume after re-engaging"
+    assert after[0].x == pytest.approx(held.x, abs=1e-9)        # no jump on re-engage ...
+    assert after[-1].x - after[0].x == pytest.approx(0.00002 * 249, abs=1e-9)   # ... then relative motion
+    _stop_cleanly(p)
