@@ -3,11 +3,22 @@
 Console scripts land in lib/deform_sim_ros (setup.cfg), where `ros2 run` looks; inside the
 project's own virtual environment (editable install) they are on .venv/bin as well.
 """
+import os
 from glob import glob
 
 from setuptools import find_packages, setup
 
 PACKAGE = "deform_sim_ros"
+
+
+def tree(folder):
+    """data_files entries installing every file under ``folder`` to share/<pkg>/<folder>/..."""
+    out = {}
+    for root, _, files in os.walk(folder):
+        for f in files:
+            out.setdefault(os.path.join("share", PACKAGE, root), []).append(os.path.join(root, f))
+    return sorted(out.items())
+
 
 setup(
     name=PACKAGE,
@@ -17,8 +28,7 @@ setup(
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/config", sorted(glob("config/*.yaml"))),
-        (f"share/{PACKAGE}/bags", sorted(glob("bags/**/*", recursive=True))),
-    ],
+    ] + tree("bags"),
     install_requires=["setuptools", "numpy", "scipy", "pyyaml", "trimesh", "mcap", "numba"],
     zip_safe=True,
     maintainer="deform_sim_ros developers",
