@@ -74,13 +74,15 @@ SUBSCRIBER = textwrap.dedent('''
     rclpy.init()
     node = Node("test_subscriber")
     got = {t: [] for t in spec["topics"]}
-    classes = {"pose": PoseStamped, "wrench": WrenchStamped, "clock": Clock}
+    classes = {"pose": PoseStamped, "wrench": WrenchStamped, "wrench_z": WrenchStamped, "clock": Clock}
     def cb(topic, kind):
         def f(m):
             if kind == "clock":
                 v = m.clock.sec * 1_000_000_000 + m.clock.nanosec
             elif kind == "pose":
                 v = m.pose.position.x
+            elif kind == "wrench_z":
+                v = m.wrench.force.z
             else:
                 v = m.wrench.force.x
             got[topic].append((time.monotonic(), v))
@@ -331,6 +333,30 @@ def test_player_start_offset_and_loop_by_parameters(procs, tmp_path):
     assert got[:50] == [float(i) for i in range(50, 100)]      # offset 0.5 s skips the first 50
     assert got[50:100] == [float(i) for i in range(50, 100)]   # and the loop starts there again
     assert procs.stop(player, signal.SIGINT) == 0
+
+
+@pytest.mark.timeout(180)
+def test_player_plays_the_committed_sample_session(procs, tmp_path):
+    from deform_sim_ros.bag.cdr import stamped_doubles
+
+    sample = REPO / "bags" / "sample_sphere_press"
+    recorded = [stamped_doubles(m.data, 6)[1][2]
+                for m in BagReader(sample).messages(topics=["/probe/wrench"])]
+    out = tmp_path / "received.json"
+    sub = procs.script("sub", SUBSCRIBER, {
+        "topics": {"/probe/wrench": "wrench_z", "/operator/pose": "pose"}, "until": "/probe/wrench",
+        "count": len(recorded), "timeout_s": 90, "out": str(out)})
+    procs.wait_for(sub, "ready")
+    player = procs.start("player", ["-m", "deform_sim_ros.nodes.player", str(sample),
+                                    "--topics", "/probe/wrench", "--wait-for-subscribers", "30",
+                                    "--delay", "1.0"])
+    assert player.wait(timeout=120) == 0, player.log.read_text()
+    assert sub.wait(timeout=120) == 0
+    got = json.loads(out.read_text())
+    assert [v for _, v in got["/probe/wrench"]] == recorded
+    assert got["/operator/pose"] == []
+    span = got["/probe/wrench"][-1][0] - got["/probe/wrench"][0][0]
+    assert 1.5 < span < 4.0, span  # 2.0 s session at rate 1
 
 
 @pytest.mark.timeout(120)

@@ -1,0 +1,143 @@
+"""Re-simulate a recorded session and compare the wrench it produces with the recorded one.
+
+The determinism contract (docs/architecture.md): sim_node stamps `/probe/wrench` with the
+simulated time of the step that produced it, t_k = t0 + k*dt, and publishes on
+`/deformable/probe_applied` (PoseStamped, world) every probe centre it applies, stamped with the
+t_k of the first step that used it. So: t0 = first wrench stamp - dt; each applied pose goes in
+before step k = round((stamp - t0)/dt); after every step the simulation's probe_force is the
+wrench of that step. With the same scene and integrator the sequence is reproduced exactly.
+
+Without `/deformable/probe_applied` the probe centre is taken from `/probe/pose` by sample and
+hold on the stamps (latest pose stamped at or before t_k); that is approximate and said so.
+Differences are |F_sim - F_recorded| per compared step, in N (force only; the body exerts no
+torque on a spherical probe about its centre).
+"""
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .cdr import stamped_doubles
+from .errors import BagError
+from .reader import BagReader
+
+WRENCH_TOPIC = "/probe/wrench"
+APPLIED_TOPIC = "/deformable/probe_applied"
+POSE_TOPIC = "/probe/pose"
+DEFAULT_SCENE = "sphere"
+
+
+class ResimError(BagError):
+    """The bag lacks what re-simulation needs, or the scene cannot be loaded or stepped."""
+
+
+@dataclass
+class ResimResult:
+    """Outcome of `resimulate`: forces in N, per compared step."""
+    bag: str
+    scene: str
+    method: str
+    dt: float
+    steps: int
+    compared: int
+    max_diff: float
+    rms_diff: float
+    tolerance: float
+    approximate: bool
+    first_mismatch_step: int = None
+    diffs: np.ndarray = field(default=None, repr=False)
+
+    @property
+    def ok(self) -> bool:
+        return self.max_diff <= self.tolerance
+
+    def report(self) -> str:
+        verdict = "reproduced" if self.ok else (
+            f"DIFFERS (first beyond tolerance at step {self.first_mismatch_step})")
+        how = ("probe centres from /probe/pose by sample and hold (APPROXIMATE: the bag has no "
+               f"{APPLIED_TOPIC})") if self.approximate else f"probe centres from {APPLIED_TOPIC}"
+        return (f"resim {self.bag}: scene {self.scene} ({self.method}, dt {self.dt:g} s), "
+                f"{self.steps} steps, {self.compared} wrenches compared; {how}\n"
+                f"max |dF| = {self.max_diff:.3e} N, RMS = {self.rms_diff:.3e} N "
+                f"(tolerance {self.tolerance:g} N): {verdict}")
+
+
+def _series(reader, topic, count):
+    out = []
+    for m in reader.messages(topics=[topic]):
+        stamp, values = stamped_doubles(m.data, count, topic)
+        out.append((stamp, values))
+    return out
+
+
+def resimulate(bag, scene=None, tolerance=1e-9) -> ResimResult:
+    """Re-simulate `bag` (see module doc); `scene` defaults to the bag's custom_data 'scene'."""
+    if not (tolerance >= 0 and math.isfinite(tolerance)):
+        raise ResimError(f"tolerance: {tolerance!r}, must be a finite number >= 0 N")
+    reader = BagReader(bag)
+    md = reader.metadata
+    topics = {t.name for t in md.topics}
+    if WRENCH_TOPIC not in topics:
+        raise ResimError(f"{bag}: no {WRENCH_TOPIC} in the bag (has {', '.join(sorted(topics))})")
+    scene_name = scene or md.custom_data.get("scene") or DEFAULT_SCENE
+    try:
+        from ..core import Simulation, load_scene
+    except ImportError as exc:
+        raise ResimError(f"the physics core is not importable: {exc}") from None
+    try:
+        sim = Simulation(load_scene(scene_name))
+    except Exception as exc:  # SceneError names the key; anything else: say which scene
+        raise ResimError(f"scene {scene_name!r}: {exc}") from None
+    dt_ns = sim.dt * 1e9
+
+    wrenches = _series(reader, WRENCH_TOPIC, 6)
+    if not wrenches:
+        raise ResimError(f"{bag}: {WRENCH_TOPIC} has no messages")
+    t0 = wrenches[0][0] - dt_ns
+
+    def step_of(stamp):
+        return int(round((stamp - t0) / dt_ns))
+
+    approximate = APPLIED_TOPIC not in topics
+    applied = {}
+    if not approximate:
+        for stamp, v in _series(reader, APPLIED_TOPIC, 3):
+            applied[step_of(stamp)] = v  # the last one wins if two fall on one step
+    else:
+        if POSE_TOPIC not in topics:
+            raise ResimError(f"{bag}: neither {APPLIED_TOPIC} nor {POSE_TOPIC}: no probe to apply")
+        poses = sorted(_series(reader, POSE_TOPIC, 3))
+        for stamp, v in poses:
+            k = max(1, math.ceil((stamp - t0) / dt_ns - 1e-9))
+            applied[k] = v  # first step whose time is at or after the stamp
+
+    recorded = {}
+    for stamp, v in wrenches:
+        recorded[step_of(stamp)] = v[:3]
+    last = max(recorded)
+    if min(recorded) < 1:
+        raise ResimError(f"{bag}: wrench stamps are not on the step grid t0 + k*dt")
+    diffs = np.zeros(len(recorded))
+    order = sorted(recorded)
+    index = {k: i for i, k in enumerate(order)}
+    pending = sorted(k for k in applied if k <= last)
+    pi = 0
+    first_bad = None
+    try:
+        for k in range(1, last + 1):
+            while pi < len(pending) and pending[pi] <= k:
+                sim.set_probe(applied[pending[pi]])
+                pi += 1
+            sim.step(1)
+            i = index.get(k)
+            if i is not None:
+                d = float(np.linalg.norm(sim.probe_force - np.asarray(recorded[k])))
+                diffs[i] = d
+                if first_bad is None and d > tolerance:
+                    first_bad = k
+    except Exception as exc:  # SimulationDiverged and friends
+        raise ResimError(f"scene {scene_name!r}: simulation failed at step {k}: {exc}") from None
+    return ResimResult(bag=str(bag), scene=str(scene_name), method=str(sim.scene.integrator.method),
+                       dt=sim.dt, steps=last, compared=len(diffs), max_diff=float(diffs.max()),
+                       rms_diff=float(np.sqrt(np.mean(diffs ** 2))), tolerance=float(tolerance),
+                       approximate=approximate, first_mismatch_step=first_bad, diffs=diffs)
