@@ -30,7 +30,7 @@ from .progress import Progress
 
 METHODS = ("forward_euler", "symplectic_euler", "rk4", "implicit_euler")
 DTS_FULL = (2.5e-4, 5e-4, 1e-3, 2e-3, 4e-3, 8e-3, 1.6e-2)
-DTS_QUICK = (5e-4, 2e-3, 8e-3)
+DTS_QUICK = (5e-4, 1e-3, 4e-3)
 
 
 @dataclass

@@ -1,0 +1,187 @@
+"""``deform-sim bench``: the speed / accuracy / stability study.
+
+    deform-sim bench [--quick] [--out DIR]             accuracy sweep (default)
+    deform-sim bench --stability [--quick]             largest stable dt vs stiffness, beside dt_max
+    deform-sim bench --speed [--quick]                 µs per step (issue #2 table) with baselines
+    deform-sim bench --components [--quick]            cost of each force component per step
+    deform-sim bench --all [--quick]                   all four
+
+Writes CSV, Markdown and PNG files into ``--out`` (default ``bench_out/``) and prints the Markdown
+tables. Also ``python -m deform_sim_ros.bench.cli ...``.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+from . import report
+
+HAPTIC_DT = 1e-3
+HAPTIC_BUDGET_US = 250.0      # a 1 kHz loop leaves ~1 ms per tick; keep the physics to a quarter of it
+OFFLINE_ERROR = 1e-3
+
+
+def _say(msg: str) -> None:
+    print(msg, flush=True)
+
+
+def recommend(rows: list[dict]) -> str:
+    """Per case: the most accurate setting a 1 kHz haptic loop can afford, and the cheapest
+    setting reaching the offline accuracy target."""
+    lines = ["| case | probe | 1 kHz haptic (dt = 1 ms, step ≤ 250 µs): method → error, step µs | "
+             f"offline (error ≤ {OFFLINE_ERROR:g}): cheapest method, dt → CPU µs per sim s |", "|---|---|---|---|"]
+    cases = []
+    for r in rows:
+        if (r["case"], r["probe"]) not in cases:
+            cases.append((r["case"], r["probe"]))
+    for c, p in cases:
+        pts = [r for r in rows if (r["case"], r["probe"]) == (c, p) and r.get("status") == "ok"]
+        hap = [r for r in pts if abs(r["dt"] - HAPTIC_DT) < 1e-12 and r["step_us"] <= HAPTIC_BUDGET_US]
+        hap = min(hap, key=lambda r: r["error"]) if hap else None
+        off = [r for r in pts if r["error"] <= OFFLINE_ERROR]
+        off = min(off, key=lambda r: r["cost_us_per_sim_s"]) if off else None
+        h = f"{hap['method']} → {hap['error']:.2g}, {hap['step_us']:.3g} µs" if hap else "none within budget"
+        o = f"{off['method']}, dt={off['dt']:g} → {off['cost_us_per_sim_s']:.3g}" if off else "none reaches it"
+        lines.append(f"| {c} | {'yes' if p else 'no'} | {h} | {o} |")
+    return "\n".join(lines) + "\n"
+
+
+def run_sweep(args, out: Path) -> None:
+    from . import plots, sweep
+
+    t0 = time.monotonic()
+    rows = sweep.run_sweep(quick=args.quick, progress=not args.no_progress,
+                           deadline_s=50.0 if args.quick else args.budget)
+    report.write_csv(rows, out / "sweep.csv")
+    cols = [("case", "case"), ("resolution", "resolution"), ("probe", "probe"), ("method", "method"),
+            ("dt", "dt s"), ("substeps", "substeps"), ("step_us", "µs/step"),
+            ("cost_us_per_sim_s", "CPU µs per sim s"), ("error", "error"), ("force_error", "force error"),
+            ("reference", "reference"), ("status", "status")]
+    md = ["# deform-sim bench: speed vs accuracy\n",
+          f"`deform-sim bench{' --quick' if args.quick else ''}`: {len(rows)} points in {time.monotonic() - t0:.0f} s. "
+          "Cost: CPU µs per simulated second (median of repeats); error: relative RMS trajectory error against "
+          "the reference (closed form, or RK4 at dt_min/16).\n",
+          "## Recommendation per case\n", recommend(rows), "\n## All points\n", report.markdown_table(rows, cols)]
+    (out / "sweep.md").write_text("\n".join(md))
+    groups = {"bench_pareto_analytic.png": lambda r: r["body"] == "analytic",
+              "bench_pareto_sphere.png": lambda r: r["body"] == "sphere",
+              "bench_pareto_flag.png": lambda r: r["body"] == "flag"}
+    for name, sel in groups.items():
+        sub = [r for r in rows if sel(r)]
+        if sub:
+            plots.pareto_plot(sub, out / name, title=f"error vs cost: {name[13:-4]} cases (point labels: dt in ms)")
+    _say((out / "sweep.md").read_text())
+
+
+def run_stability(args, out: Path) -> None:
+    from . import plots, scenes, stability
+
+    rows = stability.stiffness_sweep(quick=args.quick, progress=not args.no_progress)
+    checks = []
+    if not args.quick:
+        for c in (5.0, 200.0):
+            r = stability.measure(scenes.sphere(4, damping=c), "symplectic_euler", h_min=1e-5)
+            r.update(body="sphere_l4", model="navier_fd", damping=c, status="ok")
+            checks.append(r)
+    report.write_csv(rows + checks, out / "stability.csv")
+    cols = [("body", "body"), ("stiffness", "k N/m"), ("young", "E Pa"), ("method", "method"),
+            ("omega_max", "ω_max rad/s"), ("mode_damping", "c 1/s"), ("two_over_omega", "2/ω s"),
+            ("theory_dt", "dt_max(ω,c) s"), ("measured_dt", "measured s"), ("ratio", "measured/theory"),
+            ("censored", "≥ cap"), ("finite_horizon", "finite run"), ("trials", "trials")]
+    md = ["# deform-sim bench --stability\n",
+          "Largest stable dt by bisection (on_unstable=ignore, one substep, random 1e-6·edge perturbation, "
+          "2000 steps, unstable = diverged or energy > 100× initial) beside dt_max(method, ω_max, c).\n",
+          report.markdown_table(rows, cols, digits=5)]
+    if checks:
+        md += ["\n## Level-4 sphere, symplectic Euler\n",
+               report.markdown_table(checks, [("damping", "c 1/s"), ("omega_max", "ω_max"), ("two_over_omega", "2/ω s"),
+                                              ("theory_dt", "(−c+√(c²+4ω²))/ω² s"), ("measured_dt", "measured s"),
+                                              ("ratio", "measured/theory")], digits=6)]
+    (out / "stability.md").write_text("\n".join(md))
+    plots.stability_plot(rows, out / "bench_stability.png")
+    _say((out / "stability.md").read_text())
+
+
+def run_speed(args, out: Path) -> None:
+    from . import speed
+
+    rows = speed.speed_table(quick=args.quick, progress=not args.no_progress)
+    report.write_csv(rows, out / "speed.csv")
+    cols = [("scene", "scene"), ("method", "method"), ("n_vertices", "N"), ("step1_us", "step(1) µs"),
+            ("stepn_us", "step(n)/n µs"), ("csr_matvec_us", "CSR K·d µs"), ("numpy_forces_us", "numpy forces µs"),
+            ("step_over_csr", "step/CSR"), ("step_over_numpy", "step/numpy"), ("target_us", "target µs")]
+    md = ["# deform-sim bench --speed\n",
+          "CPU µs per step, dt = 1 ms, one substep, median of repeats; baselines measured in the same run.\n",
+          report.markdown_table(rows, cols),
+          "\nMeasured elsewhere for the same work (issue #2): "
+          + "; ".join(f"{k}: {v} µs" for k, v in speed.MEASURED_ELSEWHERE.items()) + "\n"]
+    (out / "speed.md").write_text("\n".join(md))
+    _say((out / "speed.md").read_text())
+
+
+def run_components(args, out: Path) -> None:
+    from . import components
+
+    rows = components.component_table(quick=args.quick, progress=not args.no_progress)
+    report.write_csv(rows, out / "components.csv")
+    cols = [("body", "body"), ("component", "component"), ("step_us", "µs/step"), ("delta_us", "Δ µs"),
+            ("delta_pct", "Δ %"), ("kernel_us", "force kernel alone µs")]
+    md = ["# deform-sim bench --components\n",
+          "One symplectic-Euler step (dt = 1 ms), CPU µs, median of interleaved repeats; Δ against the base.\n",
+          report.markdown_table(rows, cols)]
+    (out / "components.md").write_text("\n".join(md))
+    _say((out / "components.md").read_text())
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("mode", nargs="?", default="sweep", choices=("sweep", "stability", "speed", "components", "all"),
+                   help="what to run (default sweep); the flags below do the same")
+    p.add_argument("--quick", action="store_true", help="small version (the sweep finishes within a minute)")
+    p.add_argument("--stability", action="store_true", help="largest stable dt vs stiffness per integrator")
+    p.add_argument("--speed", action="store_true", help="µs per step table (issue #2) with baselines")
+    p.add_argument("--components", action="store_true", help="per-component cost per step")
+    p.add_argument("--all", action="store_true", help="sweep, stability, speed and components")
+    p.add_argument("--out", default="bench_out", help="output directory (default bench_out/)")
+    p.add_argument("--budget", type=float, default=900.0, help="sweep time budget, s (points past it are skipped)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+
+
+def run(args) -> int:
+    os.environ.setdefault("MPLBACKEND", "Agg")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    todo = []
+    if args.all or args.mode == "all":
+        todo = ["sweep", "stability", "speed", "components"]
+    else:
+        todo = [m for m in ("stability", "speed", "components") if getattr(args, m)]
+        if not todo:
+            todo = [args.mode]
+    fns = {"sweep": run_sweep, "stability": run_stability, "speed": run_speed, "components": run_components}
+    for m in todo:
+        fns[m](args, out)
+    _say(f"wrote {out}/")
+    return 0
+
+
+def register(subparsers) -> argparse.ArgumentParser:
+    p = subparsers.add_parser("bench", help="speed / accuracy / stability study (see deform-sim bench -h)",
+                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_arguments(p)
+    p.set_defaults(func=run)
+    return p
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m deform_sim_ros.bench.cli", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_arguments(ap)
+    return run(ap.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

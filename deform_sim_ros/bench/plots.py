@@ -1,0 +1,109 @@
+"""Figures (matplotlib, Agg): error against cost with Pareto fronts; stable dt against stiffness."""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+COLORS = {"forward_euler": "tab:red", "symplectic_euler": "tab:blue", "rk4": "tab:green", "implicit_euler": "tab:purple"}
+MARKERS = {"forward_euler": "v", "symplectic_euler": "o", "rk4": "s", "implicit_euler": "D"}
+
+
+def _plt():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def pareto_plot(rows: list[dict], path: Path, title: str = "") -> Path:
+    """One panel per case group (body × probe): error vs CPU µs per simulated second, Pareto front."""
+    from .sweep import pareto
+
+    plt = _plt()
+    ok = [r for r in rows if r.get("status") == "ok" and r.get("error", 0) > 0 and math.isfinite(r.get("error", math.nan))]
+    groups = []
+    for r in ok:
+        g = (r["case"], r["probe"])
+        if g not in groups:
+            groups.append(g)
+    ncol = min(4, max(1, len(groups)))
+    nrow = int(math.ceil(len(groups) / ncol))
+    fig, axes = plt.subplots(nrow, ncol, figsize=(3.3 * ncol, 2.8 * nrow), squeeze=False)
+    for ax, g in zip(axes.flat, groups):
+        pts = [r for r in ok if (r["case"], r["probe"]) == g]
+        for m in COLORS:
+            pm = sorted([r for r in pts if r["method"] == m], key=lambda r: r["dt"])
+            if pm:
+                ax.loglog([r["cost_us_per_sim_s"] for r in pm], [r["error"] for r in pm], marker=MARKERS[m],
+                          color=COLORS[m], lw=0.8, ms=4, label=m.replace("_", " "))
+        xy = [(r["cost_us_per_sim_s"], r["error"]) for r in pts]
+        fr = pareto(xy)
+        ax.loglog([xy[i][0] for i in fr], [xy[i][1] for i in fr], color="k", lw=2.0, alpha=0.35, label="Pareto front")
+        for i in fr:
+            ax.annotate(f"{pts[i]['dt'] * 1e3:g}", xy[i], fontsize=6, xytext=(2, 2), textcoords="offset points")
+        ax.set_title(f"{g[0]}{' + probe' if g[1] else ''}", fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.grid(True, which="major", alpha=0.3)
+    for ax in axes.flat[len(groups):]:
+        ax.axis("off")
+    for ax in axes[-1]:
+        ax.set_xlabel("CPU µs per simulated s", fontsize=7)
+    for ax in axes[:, 0]:
+        ax.set_ylabel("relative RMS error", fontsize=7)
+    h, l = axes.flat[0].get_legend_handles_labels()
+    fig.legend(h, l, loc="lower center", ncol=5, fontsize=7, frameon=False)
+    fig.suptitle(title or "error vs cost (labels: dt in ms)", fontsize=9)
+    fig.tight_layout(rect=(0, 0.04, 1, 0.97))
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def stability_plot(rows: list[dict], path: Path) -> Path:
+    """Largest stable dt vs stiffness per integrator and body, with dt_max(ω, c) and 2/ω lines."""
+    from deform_sim_ros.core.stability import dt_max
+
+    plt = _plt()
+    bodies = []
+    for r in rows:
+        if r["body"] not in bodies:
+            bodies.append(r["body"])
+    fig, axes = plt.subplots(1, len(bodies), figsize=(5.2 * len(bodies), 4.0), squeeze=False)
+    for ax, b in zip(axes[0], bodies):
+        rb = [r for r in rows if r["body"] == b and r.get("status") == "ok"]
+        xkey = "stiffness"
+        for m in COLORS:
+            rm = sorted([r for r in rb if r["method"] == m], key=lambda r: r[xkey])
+            if not rm:
+                continue
+            k = np.array([r[xkey] for r in rm])
+            meas = np.array([r["measured_dt"] for r in rm])
+            cens = np.array([bool(r.get("censored")) for r in rm])
+            th = np.array([r["theory_dt"] for r in rm])
+            ax.loglog(k[~cens], meas[~cens], MARKERS[m], color=COLORS[m], ms=6, mfc="none",
+                      label=f"{m.replace('_', ' ')} measured" + (" (finite run)" if m == "forward_euler" else ""))
+            if cens.any():
+                ax.loglog(k[cens], meas[cens], "^", color=COLORS[m], ms=6, label=f"{m.replace('_', ' ')}: stable at every dt ≤ cap")
+            if m != "implicit_euler":
+                ax.loglog(k, np.where(np.isfinite(th) & (th > 0), th, np.nan), "-", color=COLORS[m], lw=1,
+                          label=f"{m.replace('_', ' ')} theory dt_max(ω_max, c)")
+        rr = sorted([r for r in rb if r["method"] == "symplectic_euler"], key=lambda r: r[xkey])
+        if rr:
+            ax.loglog([r[xkey] for r in rr], [r["two_over_omega"] for r in rr], "k--", lw=0.8, label="2/ω_max")
+        ax.axhline(0.1, color="grey", lw=0.5, ls=":")
+        ax.set_xlabel("spring stiffness k, N/m" + (" (Navier: E = k / mean edge)" if "sphere" in b else ""), fontsize=8)
+        ax.set_ylabel("largest stable dt, s", fontsize=8)
+        ax.set_title(b, fontsize=9)
+        ax.grid(True, which="major", alpha=0.3)
+        ax.tick_params(labelsize=7)
+        ax.legend(fontsize=6, loc="lower left")
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path

@@ -1,0 +1,146 @@
+"""µs per step (issue #2): the 8×10 flag, a 100×100 cloth and the level-4 sphere, each integrator.
+
+One core, CPU time of this process, median over repeats. Two costs per point:
+
+- ``step1_us``: a Python loop of ``sim.step(1)`` (what a 1 kHz node pays per tick), per call;
+- ``stepn_us``: one ``sim.step(n)`` call divided by n (the compiled loop amortised).
+
+Every point is stepped with one substep and ``on_unstable: ignore`` (the cost of one step of that
+integrator at dt = 1 ms, whatever its bound; a block that diverges is reset and retried).
+In-run baselines, measured in the same process so ratios are meaningful on a shared machine:
+
+- ``csr_matvec``: scipy CSR product K·d with the body's linear stiffness (``sim.linear_stiffness()``,
+  the sphere's ``sim._K_navier``), 3N×3N;
+- ``numpy_forces``: a plain-numpy vectorised force evaluation (springs: gather, eq. 4, scatter with
+  ``np.bincount``; Navier: the core's numpy reference ``NavierStencil.forces``).
+"""
+from __future__ import annotations
+
+import statistics
+import time
+
+import numpy as np
+
+from deform_sim_ros.core import SimulationDiverged, load_scene, scene_from_dict
+
+from . import scenes
+from .progress import Progress
+
+METHODS = ("forward_euler", "symplectic_euler", "rk4", "implicit_euler")
+TARGETS_US = {"flag_8x10": 5.0, "cloth_100x100": 500.0, "sphere_l4": 60.0}   # symplectic Euler, issue #2
+MEASURED_ELSEWHERE = {   # issue #2, same work on this machine (µs): PyBullet, MuJoCo flex, numpy, numba
+    "flag_8x10": "PyBullet 6.9, MuJoCo 29–40, numpy 43, compiled 2–3",
+    "cloth_100x100": "PyBullet 19600, MuJoCo 4600, numpy 1400, compiled 300",
+    "sphere_l4": "Navier step: numpy gather/scatter 390, scipy CSR 102, compiled stencil 55",
+}
+
+
+def cloth_dict(method="symplectic_euler", dt=1e-3) -> dict:
+    return {"name": "cloth_100x100",
+            "body": {"shape": "grid", "rows": 100, "cols": 100, "spacing": 0.01},
+            "model": {"type": "mass_spring", "particle_mass": 0.001, "stiffness": 100.0},
+            "forces": ["gravity"], "constraints": [{"pin": {"grid": [[0, 0], [0, -1]]}}],
+            "integrator": {"method": method, "dt": dt}}
+
+
+def speed_scenes():
+    fl = load_scene("flag")
+    sp = load_scene("sphere")
+    return [("flag_8x10", lambda m: fl.with_integrator(method=m, dt=1e-3, substeps=1, on_unstable="ignore")),
+            ("cloth_100x100", lambda m: scene_from_dict(cloth_dict(m)).with_integrator(substeps=1, on_unstable="ignore")),
+            ("sphere_l4", lambda m: sp.with_integrator(method=m, dt=1e-3, substeps=1, on_unstable="ignore"))]
+
+
+def _block_us(sim, n: int, per_call: bool, repeats: int) -> float:
+    samples = []
+    tries = 0
+    while len(samples) < repeats and tries < 4 * repeats:
+        tries += 1
+        sim.reset()
+        try:
+            t0 = time.process_time_ns()
+            if per_call:
+                for _ in range(n):
+                    sim.step(1)
+            else:
+                sim.step(n)
+            samples.append((time.process_time_ns() - t0) / 1e3 / n)
+        except SimulationDiverged:
+            continue
+    return float(statistics.median(samples)) if samples else float("nan")
+
+
+def numpy_spring_forces(x, v, idx, par):
+    """Plain-numpy eq. 4–5 for all springs (gather, per-spring force, bincount scatter), N."""
+    i, j = idx[:, 0], idx[:, 1]
+    dx = x[i] - x[j]
+    L = np.sqrt(np.einsum("ij,ij->i", dx, dx))
+    L = np.where(L < 1e-12, np.inf, L)
+    dv = v[i] - v[j]
+    mag = -(par[:, 1] * (L - par[:, 0]) + par[:, 2] * np.einsum("ij,ij->i", dv, dx) / L) / L
+    fs = mag[:, None] * dx
+    n = len(x)
+    out = np.empty((n, 3))
+    for k in range(3):
+        out[:, k] = np.bincount(i, fs[:, k], n) - np.bincount(j, fs[:, k], n)
+    return out
+
+
+def baselines(sim, repeats: int = 7) -> dict:
+    X = np.asarray(sim.rest_positions)
+    rng = np.random.default_rng(0)
+    d = rng.standard_normal(X.shape) * 1e-4
+    K = sim.linear_stiffness().tocsr()
+    df = d.reshape(-1).copy()
+    inner = 20
+    out = {"csr_matvec_us": _med(lambda: K @ df, repeats, inner)}
+    if getattr(sim, "_springs", None) is not None:
+        s = sim._springs
+        x = X + d
+        v = np.zeros_like(X)
+        out["numpy_forces_us"] = _med(lambda: numpy_spring_forces(x, v, s.idx, s.par), repeats, inner)
+    elif getattr(sim, "_navier", None) is not None:
+        nv = sim._navier
+        out["numpy_forces_us"] = _med(lambda: nv.forces(d), repeats, inner)
+    return out
+
+
+def _med(fn, repeats, inner):
+    fn()
+    ts = []
+    for _ in range(repeats):
+        t0 = time.process_time_ns()
+        for _ in range(inner):
+            fn()
+        ts.append((time.process_time_ns() - t0) / 1e3 / inner)
+    return float(statistics.median(ts))
+
+
+def speed_table(quick: bool = False, methods=METHODS, progress: bool = True) -> list[dict]:
+    from deform_sim_ros.core import Simulation
+
+    rows = []
+    reps = 5 if quick else 11
+    items = speed_scenes()
+    with scenes.omega_cache(), Progress(len(items) * len(methods), "bench speed", enabled=progress) as bar:
+        for name, make in items:
+            base = None
+            for m in methods:
+                sim = Simulation(make(m))
+                if base is None:
+                    base = baselines(sim, repeats=reps)
+                n_call = {"flag_8x10": 500, "cloth_100x100": 20, "sphere_l4": 50}[name]
+                if m == "implicit_euler":
+                    n_call = max(5, n_call // 10)
+                sim.step(2)           # compile / warm caches
+                s1 = _block_us(sim, n_call, True, reps)
+                sn = _block_us(sim, n_call, False, reps)
+                row = {"scene": name, "method": m, "n_vertices": len(sim.positions), "dt": sim.dt,
+                       "step1_us": s1, "stepn_us": sn, **base,
+                       "step_over_csr": sn / base["csr_matvec_us"],
+                       "step_over_numpy": sn / base.get("numpy_forces_us", float("nan")),
+                       "target_us": TARGETS_US[name] if m == "symplectic_euler" else float("nan"),
+                       "elsewhere_us": MEASURED_ELSEWHERE[name]}
+                rows.append(row)
+                bar.update(f"{name} {m}")
+    return rows
