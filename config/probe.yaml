@@ -4,7 +4,8 @@ probe_node:
   ros__parameters:
     scale: 1.0                       # world m per device m
     offset: [0.0, 0.0, 0.0]          # m, world position of the device origin
-    rotation_rpy: [0.0, 0.0, 0.0]    # rad, device → world (or rotation_xyzw: [x, y, z, w])
+    rotation_rpy: [0.0, 0.0, 0.0]    # rad, device → world as fixed-axis roll, pitch, yaw ...
+    rotation_xyzw: [0.0, 0.0, 0.0, 1.0]  # ... or as a quaternion (one of the two, the other identity)
     workspace_min: [-1.0, -1.0, -1.0]   # m, world workspace box
     workspace_max: [1.0, 1.0, 1.5]
     force_scale: 1.0                 # device N per world N

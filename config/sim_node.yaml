@@ -1,0 +1,14 @@
+# sim_node parameters (ros2 run deform_sim_ros sim_node --ros-args --params-file config/sim_node.yaml)
+sim_node:
+  ros__parameters:
+    scene: sphere                    # shipped scene name (config/<name>.yaml) or a path: sphere | flag | flag_wind
+    physics_rate_hz: 1000.0          # Hz; must be 1/(n·dt) with the scene's dt (1 kHz for dt = 1 ms)
+    mesh_rate_hz: 30.0               # Hz, /deformable/mesh (0: off)
+    diagnostics_rate_hz: 1.0         # Hz
+    max_wrench_n: 50.0               # N, clamp of |force| on /probe/wrench
+    probe_radius_m: 0.0              # m, 0: the scene's contact.probe_radius
+    world_frame: world
+    mesh_color_full_scale_m: 0.01    # m of displacement drawn full red; 0: no per-vertex colours
+    publish_clock: false             # /clock with the simulated time (for replays with use_sim_time)
+    spin_window_us: 200.0            # µs of yield-wait before each physics deadline (jitter vs CPU)
+    executor: events                 # events | single

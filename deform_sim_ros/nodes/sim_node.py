@@ -1,0 +1,363 @@
+"""`sim_node`: the deformable body simulated at haptic rate, with mesh and wrench feedback.
+
+    ros2 run deform_sim_ros sim_node --ros-args --params-file config/sim_node.yaml -p scene:=flag
+
+Subscribes ``/probe/pose`` (PoseStamped, ``world_frame``): the latest probe centre is stored and
+applied at the next physics step. Publishes
+
+- ``/probe/wrench`` (WrenchStamped, ``world_frame``) after every physics tick: the force the body
+  exerts on the probe during the step, N; torque 0 (a spherical tool). Stamped with the simulated
+  time of that step, t_s = t0 + s·dt (s = 1, 2, ... counts steps since the node started stepping,
+  t0 = ROS time then): step s advances the body from t0 + (s−1)·dt to t0 + s·dt.
+- ``/deformable/probe_applied`` (PoseStamped, ``world_frame``) whenever the applied centre
+  changes, stamped with t_s of the first step s that used it: the same stamp as that step's
+  wrench. Re-simulating a bag applies each recorded centre just before the step with its stamp
+  and reproduces the wrench sequence bit for bit (docs/architecture.md, "Determinism").
+- ``/deformable/mesh`` (visualization_msgs/Marker TRIANGLE_LIST, ``world_frame``, namespace
+  ``deformable``) at ``mesh_rate_hz``, coloured by displacement, serialized from numpy
+  (deform_sim_ros.ros.mesh_marker) and published as bytes.
+- ``/diagnostics`` at ``diagnostics_rate_hz``: achieved physics rate, step time p50/p99, tick
+  period p50/p99/max, energy, stability margin, divergences (level ERROR), mesh rate.
+- ``/clock`` (rosgraph_msgs/Clock, the simulated time t_s) every tick when ``publish_clock``.
+
+Services ``~/reset`` and ``/deformable/reset`` (std_srvs/Trigger): the body returns to rest
+(time 0, probe re-applied at the next step); the step count s goes on.
+
+Timing: the physics runs in a :class:`~deform_sim_ros.ros.rate.RateLoop` thread at
+``physics_rate_hz``, one tick = round(1/(rate·dt)) steps of the scene's dt (an integer ≥ 1, else
+the node refuses to start, naming physics_rate_hz); the mesh and diagnostics run in threads of
+their own; the executor only serves the subscription and the services.
+
+Safety: a step that diverges (the core raises SimulationDiverged after restoring its last good
+state) is logged, counted and reported as ERROR in /diagnostics, and its wrench is published as
+zero; the node keeps running from the restored state. No wrench with a NaN/Inf component leaves
+the node (replaced by zero, counted) and |force| is clamped to ``max_wrench_n``.
+"""
+from __future__ import annotations
+
+import copy
+import math
+import sys
+import threading
+import time
+
+import numpy as np
+
+from ..ros import params as P
+from ..ros.executor import EXECUTORS, main_exit
+
+SPEC = [
+    P.Param("scene", "sphere", "scene to simulate: a shipped name (config/<name>.yaml) or a path"),
+    P.Param("physics_rate_hz", 1000.0, "physics tick rate; 1/(n·dt) for an integer n with the scene's dt", "Hz",
+            low=1.0, high=20000.0),
+    P.Param("mesh_rate_hz", 30.0, "rate of /deformable/mesh (0: off)", "Hz", low=0.0, high=240.0),
+    P.Param("diagnostics_rate_hz", 1.0, "rate of /diagnostics", "Hz", low=0.01, high=50.0),
+    P.Param("max_wrench_n", 50.0, "clamp of |force| on /probe/wrench", "N", low=0.0, high=1.0e6, low_open=True),
+    P.Param("probe_radius_m", 0.0, "probe sphere radius (0: the scene's contact.probe_radius)", "m",
+            low=0.0, high=1.0),
+    P.Param("world_frame", "world", "frame_id of the published messages (and expected on /probe/pose)"),
+    P.Param("mesh_color_full_scale_m", 0.01, "displacement shown as full red (0: no per-vertex colours)", "m",
+            low=0.0, high=10.0),
+    P.Param("publish_clock", False, "publish the simulated time on /clock every tick"),
+    P.Param("spin_window_us", 200.0, "physics loop: yield-wait this long before each deadline instead of "
+            "sleeping (trades CPU for period jitter)", "µs", low=0.0, high=1000.0),
+    P.Param("executor", "events", "rclpy executor", choices=EXECUTORS),
+]
+
+DIVERGED_ERROR_HOLD_S = 5.0   # /diagnostics stays ERROR this long after a divergence
+GIL_SWITCH_INTERVAL_S = 5e-4  # a waiting physics thread gets the GIL within ~0.5 ms (default 5 ms)
+
+
+def steps_per_tick(rate_hz: float, dt: float) -> int:
+    """Integer steps of ``dt`` per tick at ``rate_hz``; ParameterError if 1/rate is not n·dt."""
+    ratio = 1.0 / (rate_hz * dt)
+    n = round(ratio)
+    if n < 1 or abs(ratio - n) > 1e-6 * ratio:
+        raise P.ParameterError("physics_rate_hz", rate_hz,
+                               f"1/(n·dt) for an integer n ≥ 1 with the scene's dt = {dt:g} s "
+                               f"(e.g. {1.0 / dt:g} Hz, one step per tick)")
+    return n
+
+
+def _load(scene_name: str):
+    from ..core import SceneError, Simulation, load_scene
+
+    try:
+        sim = Simulation(load_scene(scene_name))
+    except SceneError as e:
+        raise P.ParameterError("scene", scene_name, f"a valid scene ({e})") from None
+    except FileNotFoundError as e:
+        raise P.ParameterError("scene", scene_name, f"a shipped scene name or an existing file ({e})") from None
+    return sim
+
+
+def _make_node_class():
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    from geometry_msgs.msg import PoseStamped, WrenchStamped
+    from rclpy.node import Node
+    from rosgraph_msgs.msg import Clock
+    from std_srvs.srv import Trigger
+    from visualization_msgs.msg import Marker
+
+    from ..core import SimulationDiverged
+    from ..ros import cdr, qos
+    from ..ros.mesh_marker import MeshMarkerEncoder
+    from ..ros.rate import RateLoop
+    from ..ros.stats import Ring
+
+    class SimNode(Node):
+        def __init__(self):
+            super().__init__("sim_node")
+            p = self.p = P.declare(self, SPEC)
+            self.executor_kind = p.executor
+            self.sim = _load(p.scene)
+            if p.probe_radius_m > 0 and not self.sim.has_contact:
+                raise P.ParameterError("probe_radius_m", p.probe_radius_m,
+                                       f"0 for scene {p.scene!r}, which has no contact section")
+            self.n_sub = steps_per_tick(p.physics_rate_hz, self.sim.dt)
+            self.dt_ns = self.sim.dt * 1e9
+            self._probe_radius = p.probe_radius_m if p.probe_radius_m > 0 else None
+            self._shadow = copy.deepcopy(self.sim)          # energy is evaluated on a copy, off the loop
+
+            self._lock = threading.Lock()
+            self._latest = None                             # latest probe centre (x, y, z), m
+            self._applied = None                            # centre applied to the body
+            self._reset_req = threading.Event()
+            self._reset_done = threading.Event()
+            self._frame_req = threading.Event()             # mesh thread asks for a positions copy
+            self._frame_ready = threading.Event()
+            self._frame = np.empty_like(self.sim.positions)
+            self._frame_stamp = (0, 0)
+            self._state_req = threading.Event()             # diagnostics thread asks for a state copy
+            self._state_ready = threading.Event()
+            self._state = None
+            self.t0_ns = 0
+            self.step_index = 0
+            self.n_diverged = 0
+            self.n_nonfinite = 0
+            self.n_clamped = 0
+            self.n_bad_pose = 0
+            self.last_divergence = ""
+            self._t_diverged = -math.inf
+            self.last_force = (0.0, 0.0, 0.0)
+            self.peak_force = 0.0
+            self.margin = self.sim.stability_margin()
+            self.step_time = Ring(4096)
+            self.mesh_encode = Ring(256)
+            self.mesh_publish = Ring(256)
+            self.n_mesh = 0
+            self._diag_prev = None
+
+            self._wrench_enc = cdr.wrench_stamped_encoder(p.world_frame)
+            self._applied_enc = cdr.pose_stamped_encoder(p.world_frame)
+            self.pub_wrench = self.create_publisher(WrenchStamped, "/probe/wrench", qos.HAPTIC_PUB)
+            self.pub_applied = self.create_publisher(PoseStamped, "/deformable/probe_applied", qos.APPLIED)
+            self.pub_mesh = self.create_publisher(Marker, "/deformable/mesh", qos.MESH)
+            self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", qos.DIAGNOSTICS)
+            self.pub_clock = self.create_publisher(Clock, "/clock", qos.CLOCK) if p.publish_clock else None
+            self._diag_msgs = (DiagnosticArray, DiagnosticStatus, KeyValue)
+            self.create_subscription(PoseStamped, "/probe/pose", self._on_probe_pose, qos.HAPTIC_SUB, raw=True)
+            self.create_service(Trigger, "~/reset", self._on_reset)
+            self.create_service(Trigger, "/deformable/reset", self._on_reset)
+            self._mesh_encoder = MeshMarkerEncoder(self.sim.faces, self.sim.rest_positions, p.world_frame,
+                                                   full_scale_m=p.mesh_color_full_scale_m)
+            self._physics = RateLoop(p.physics_rate_hz, self._physics_tick, "physics",
+                                     spin_window_s=p.spin_window_us * 1e-6, on_error=self._loop_error)
+            self._mesh = (RateLoop(p.mesh_rate_hz, self._mesh_tick, "mesh", on_error=self._loop_error)
+                          if p.mesh_rate_hz > 0 else None)
+            self._diag = RateLoop(p.diagnostics_rate_hz, lambda k: self._publish_diagnostics(), "diagnostics",
+                                  on_error=self._loop_error)
+
+        def start(self):
+            sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
+            self.t0_ns = self.get_clock().now().nanoseconds
+            self._physics.start()
+            if self._mesh is not None:
+                self._mesh.start()
+            self._diag.start()
+            self.get_logger().info(
+                f"ready: scene {self.p.scene!r} ({len(self.sim.positions)} vertices, {len(self.sim.faces)} "
+                f"triangles), dt {self.sim.dt:g} s × {self.n_sub} per tick at {self.p.physics_rate_hz:g} Hz, "
+                f"mesh {self.p.mesh_rate_hz:g} Hz, t0 {self.t0_ns} ns")
+
+        def close(self):
+            for loop in (self._physics, self._mesh, self._diag):
+                if loop is not None:
+                    loop.stop()
+
+        def _loop_error(self, e):
+            self.get_logger().error(f"loop stopped: {type(e).__name__}: {e}")
+
+        def stamp_of(self, s: int) -> tuple[int, int]:
+            """(sec, nanosec) of t_s = t0 + s·dt."""
+            return cdr.split_stamp(self.t0_ns + round(s * self.dt_ns))
+
+        # ------------------------------------------------------------- inputs
+        def _on_probe_pose(self, buf: bytes):
+            try:
+                _sec, _nsec, frame, v = cdr.decode_stamped_vector(buf, 7)
+            except ValueError as e:
+                self.get_logger().error(f"/probe/pose: {e}", throttle_duration_sec=1.0)
+                return
+            c = (v[0], v[1], v[2])
+            if not all(math.isfinite(x) for x in c) or frame not in ("", self.p.world_frame):
+                self.n_bad_pose += 1
+                self.get_logger().warning(
+                    f"/probe/pose ignored: centre {c} in frame {frame!r} (need finite, frame "
+                    f"{self.p.world_frame!r})", throttle_duration_sec=1.0)
+                return
+            with self._lock:
+                self._latest = c
+
+        def _on_reset(self, request, response):
+            self._reset_done.clear()
+            self._reset_req.set()
+            response.success = self._reset_done.wait(2.0)
+            response.message = "body reset to rest" if response.success else "physics loop did not answer"
+            self.get_logger().info(response.message)
+            return response
+
+        # ------------------------------------------------------------- physics (1 kHz thread)
+        def _physics_tick(self, _k: int):
+            sim = self.sim
+            if self._reset_req.is_set():
+                sim.reset()
+                self._applied = None
+                self._reset_req.clear()
+                self._reset_done.set()
+            with self._lock:
+                c = self._latest
+            if c is not None and c != self._applied:
+                sim.set_probe(c, self._probe_radius)
+                self._applied = c
+                self.pub_applied.publish(self._applied_enc.encode(self.stamp_of(self.step_index + 1),
+                                                                  (c[0], c[1], c[2], 0.0, 0.0, 0.0, 1.0)))
+            t = time.perf_counter()
+            try:
+                sim.step(self.n_sub)
+                fx, fy, fz = sim.probe_force
+            except SimulationDiverged as e:
+                fx = fy = fz = 0.0
+                self._diverged(e)
+            self.step_time.append(time.perf_counter() - t)
+            self.step_index += self.n_sub
+            stamp = self.stamp_of(self.step_index)
+            self.pub_wrench.publish(self._wrench_enc.encode(stamp, self._safe_force(fx, fy, fz)))
+            if self.pub_clock is not None:
+                self.pub_clock.publish(cdr.encode_clock(stamp))
+            if self._frame_req.is_set():
+                self._frame_req.clear()
+                np.copyto(self._frame, sim.positions)
+                self._frame_stamp = stamp
+                self._frame_ready.set()
+            if self._state_req.is_set():
+                self._state_req.clear()
+                self._state = sim.get_state()
+                self.margin = sim.stability_margin()
+                self._state_ready.set()
+
+        def _diverged(self, e):
+            self.n_diverged += 1
+            self.last_divergence = str(e)
+            self._t_diverged = time.monotonic()
+            self.get_logger().error(f"step {self.step_index + self.n_sub}: {e}; zero wrench published, "
+                                    f"continuing from the restored state", throttle_duration_sec=1.0)
+
+        def _safe_force(self, fx, fy, fz):
+            """Finite, |f| ≤ max_wrench_n; (fx, fy, fz, 0, 0, 0)."""
+            if not (math.isfinite(fx) and math.isfinite(fy) and math.isfinite(fz)):
+                self.n_nonfinite += 1
+                fx = fy = fz = 0.0
+            n = math.sqrt(fx * fx + fy * fy + fz * fz)
+            if n > self.p.max_wrench_n:
+                s = self.p.max_wrench_n / n
+                fx, fy, fz = fx * s, fy * s, fz * s
+                self.n_clamped += 1
+                n = self.p.max_wrench_n
+            self.last_force = (fx, fy, fz)
+            if n > self.peak_force:
+                self.peak_force = n
+            return (fx, fy, fz, 0.0, 0.0, 0.0)
+
+        # ------------------------------------------------------------- mesh (30 Hz thread)
+        def _mesh_tick(self, _k: int):
+            self._frame_ready.clear()
+            self._frame_req.set()
+            if not self._frame_ready.wait(0.5):
+                return
+            t = time.perf_counter()
+            buf = self._mesh_encoder.encode(self._frame, self._frame_stamp)
+            t1 = time.perf_counter()
+            self.pub_mesh.publish(buf)
+            self.mesh_encode.append(t1 - t)
+            self.mesh_publish.append(time.perf_counter() - t1)
+            self.n_mesh += 1
+
+        # ------------------------------------------------------------- diagnostics (1 Hz thread)
+        def _publish_diagnostics(self):
+            DiagnosticArray, DiagnosticStatus, KeyValue = self._diag_msgs
+            self._state_ready.clear()
+            self._state_req.set()
+            energy = float("nan")
+            if self._state_ready.wait(0.5) and self._state is not None:
+                self._shadow.set_state(self._state)
+                energy = self._shadow.energy()
+            now = time.monotonic()
+            ticks, steps, n_mesh = self._physics.ticks, self.step_index, self.n_mesh
+            if self._diag_prev is None:
+                rate = mesh_rate = float("nan")
+            else:
+                t_prev, ticks_prev, mesh_prev = self._diag_prev
+                rate = (ticks - ticks_prev) / (now - t_prev)          # ticks/s
+                mesh_rate = (n_mesh - mesh_prev) / (now - t_prev)
+            self._diag_prev = (now, ticks, n_mesh)
+            lp = self._physics
+            per = lp.periods.percentile([50, 99]) * 1e3
+            st_ms = self.step_time.percentile([50, 99]) * 1e3
+            target = self.p.physics_rate_hz
+            st = DiagnosticStatus(name="sim_node: physics", hardware_id=self.p.scene)
+            if now - self._t_diverged < DIVERGED_ERROR_HOLD_S:
+                st.level = DiagnosticStatus.ERROR
+                st.message = f"simulation diverged ({self.n_diverged} steps so far): {self.last_divergence}"
+            elif lp.error is not None:
+                st.level, st.message = DiagnosticStatus.ERROR, f"physics loop stopped: {lp.error}"
+            elif self.margin <= 0.0:
+                st.level, st.message = DiagnosticStatus.WARN, f"stability margin {self.margin:.3f} ≤ 0"
+            elif math.isfinite(rate) and rate < 0.95 * target:
+                st.level, st.message = DiagnosticStatus.WARN, f"physics at {rate:.0f} Hz < {target:.0f} Hz"
+            else:
+                st.level, st.message = DiagnosticStatus.OK, f"physics at {rate:.0f} Hz"
+            values = {
+                "achieved_rate_hz": f"{rate:.1f}", "target_rate_hz": f"{target:g}",
+                "steps_per_tick": self.n_sub, "dt_s": f"{self.sim.dt:g}",
+                "step_time_p50_ms": f"{st_ms[0]:.4f}", "step_time_p99_ms": f"{st_ms[1]:.4f}",
+                "period_p50_ms": f"{per[0]:.4f}", "period_p99_ms": f"{per[1]:.4f}",
+                "period_max_ms": f"{lp.periods.max() * 1e3:.4f}",
+                "lateness_p99_ms": f"{lp.lateness.percentile(99) * 1e3:.4f}",
+                "skipped_ticks": lp.skipped, "ticks": ticks, "steps": steps,
+                "sim_time_s": f"{self.sim.time:.6f}", "t0_ns": self.t0_ns,
+                "energy_j": f"{energy:.6g}", "stability_margin": f"{self.margin:.6f}",
+                "probe_force_n": f"{math.sqrt(sum(c * c for c in self.last_force)):.6f}",
+                "peak_force_n": f"{self.peak_force:.6f}",
+                "diverged_steps": self.n_diverged, "last_divergence": self.last_divergence,
+                "nonfinite_wrenches": self.n_nonfinite, "clamped_wrenches": self.n_clamped,
+                "rejected_probe_poses": self.n_bad_pose,
+                "mesh_rate_hz": f"{mesh_rate:.2f}", "mesh_messages": n_mesh,
+                "mesh_encode_p50_ms": f"{self.mesh_encode.percentile(50) * 1e3:.3f}",
+                "mesh_publish_p50_ms": f"{self.mesh_publish.percentile(50) * 1e3:.3f}",
+                "triangles": len(self.sim.faces),
+            }
+            st.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
+            arr = DiagnosticArray(status=[st])
+            arr.header.stamp = self.get_clock().now().to_msg()
+            self.pub_diag.publish(arr)
+
+    return SimNode
+
+
+def main():
+    main_exit(lambda: _make_node_class()())
+
+
+if __name__ == "__main__":
+    main()

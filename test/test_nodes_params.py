@@ -1,0 +1,112 @@
+"""Parameters: the spec tables validate, and a node given a bad value stops with code 2 and a
+message that names the parameter, the value and what is allowed. Also operator_demo's script."""
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from deform_sim_ros.ros import params as P
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_spec_converts_yaml_types_and_names_the_allowed_range():
+    spec = [P.Param("rate_hz", 1000.0, "rate", "Hz", low=1.0, high=20000.0),
+            P.Param("offset", [0.0, 0.0, 0.0], "offset", "m", length=3),
+            P.Param("mode", "a", "mode", choices=("a", "b")),
+            P.Param("n", 3, "count", low=1)]
+    v = P.validate(spec, {"rate_hz": 500, "offset": [1, 2, 3]})
+    assert v.rate_hz == 500.0 and isinstance(v.rate_hz, float)
+    assert v.offset == [1.0, 2.0, 3.0] and v.mode == "a" and v.n == 3
+    with pytest.raises(P.ParameterError, match=r"'rate_hz' = 0.5: allowed a finite number in \[1, 20000\] Hz"):
+        P.validate(spec, {"rate_hz": 0.5})
+    with pytest.raises(P.ParameterError, match=r"'rate_hz' = nan"):
+        P.validate(spec, {"rate_hz": math.nan})
+    with pytest.raises(P.ParameterError, match=r"'offset'.*a list of 3 numbers"):
+        P.validate(spec, {"offset": [1.0, 2.0]})
+    with pytest.raises(P.ParameterError, match=r"'mode' = 'c': allowed one of 'a', 'b'"):
+        P.validate(spec, {"mode": "c"})
+    with pytest.raises(P.ParameterError, match=r"'n' = 2.5"):
+        P.validate(spec, {"n": 2.5})
+    with pytest.raises(P.ParameterError, match="'n' = True"):
+        P.validate(spec, {"n": True})
+
+
+def test_every_node_spec_accepts_its_defaults_and_its_config_file():
+    import yaml
+
+    from deform_sim_ros.nodes import operator_demo, probe_node, sim_node
+
+    for mod, cfg, name in ((sim_node, "sim_node.yaml", "sim_node"), (probe_node, "probe.yaml", "probe_node"),
+                           (operator_demo, "operator_demo.yaml", "operator_demo")):
+        P.validate(mod.SPEC, {})
+        values = yaml.safe_load((REPO / "config" / cfg).read_text())[name]["ros__parameters"]
+        assert set(values) == {p.name for p in mod.SPEC}, cfg     # the file documents every parameter
+        P.validate(mod.SPEC, values)
+
+
+def test_sim_node_refuses_a_rate_that_is_not_a_whole_number_of_steps():
+    from deform_sim_ros.nodes.sim_node import steps_per_tick
+
+    assert steps_per_tick(1000.0, 1e-3) == 1
+    assert steps_per_tick(500.0, 1e-3) == 2
+    with pytest.raises(P.ParameterError, match=r"'physics_rate_hz' = 700.0.*dt = 0.001 s"):
+        steps_per_tick(700.0, 1e-3)
+    with pytest.raises(P.ParameterError, match="physics_rate_hz"):
+        steps_per_tick(2000.0, 1e-3)
+
+
+def test_scripted_motions_stay_below_the_probe_speed_limit_and_press_to_depth():
+    from deform_sim_ros.ros.trajectories import Motion
+
+    press = Motion("press", depth=0.01, clearance=0.02, period=2.0)
+    z = np.array([press.world(t)[2] for t in np.arange(0, 2.0, 1e-3)])
+    assert z.max() == pytest.approx(0.1 + 0.01 + 0.02) and z.min() == pytest.approx(0.1 + 0.01 - 0.01)
+    for kind in ("press", "stroke", "push_flag"):
+        assert Motion(kind).max_speed() < 2.0, kind              # probe_node's default max_speed_mps
+    stroke = Motion("stroke", depth=0.005, stroke_angle=0.5)
+    p = np.array([stroke.world(t) for t in np.arange(0.4, 1.6, 1e-2)])
+    assert np.ptp(p[:, 0]) > 0.08                                 # slides across the top
+    np.testing.assert_allclose(np.linalg.norm(p, axis=1), 0.1 + 0.01 - 0.005, atol=1e-9)  # at constant depth
+    shifted = Motion("press", device_offset=(0.0, 0.0, 0.5), device_scale=2.0)
+    np.testing.assert_allclose(shifted.device(0.3) * 2.0 + [0, 0, 0.5], shifted.world(0.3))
+
+
+pytest.importorskip("rclpy")
+
+
+@pytest.mark.timeout(180)
+@pytest.mark.parametrize("node, params, needle", [
+    ("probe_node", {"max_force_n": -1.0}, "'max_force_n' = -1.0: allowed a finite number in (0, 100] N"),
+    ("probe_node", {"workspace_min": [0.0, 0.0, 0.0], "workspace_max": [1.0, -1.0, 1.0]}, "'workspace_max'"),
+    ("probe_node", {"max_forse_n": 3.0}, "'max_forse_n'"),                     # a typo is not ignored
+    ("sim_node", {"scene": "no_such_scene"}, "'scene' = 'no_such_scene'"),
+    ("sim_node", {"physics_rate_hz": 700.0}, "'physics_rate_hz' = 700.0"),
+    ("operator_demo", {"motion": "wave"}, "'motion' = 'wave': allowed one of"),
+])
+def test_a_bad_parameter_stops_the_node_with_code_2_naming_it(launch, node, params, needle):
+    p = launch(node, params=params)
+    assert p.wait(timeout=120) == 2, p.text()
+    assert needle in p.text()
+
+
+@pytest.mark.timeout(180)
+def test_operator_demo_publishes_at_1khz_and_ends_by_itself(launch, graph):
+    from geometry_msgs.msg import PoseStamped
+
+    from conftest import wait_until
+
+    poses = graph.collect("/operator/pose", PoseStamped)
+    pub_probe = launch("operator_demo", params={"motion": "hold", "duration_s": 1.0}, log_name="warmup")
+    # wait for discovery with a first short run, then count a full one
+    assert pub_probe.wait(timeout=120) == 0, pub_probe.text()
+    p = launch("operator_demo", params={"motion": "press", "duration_s": 4.0, "depth": 0.01})
+    p.wait_for_log("ready", 120)
+    assert p.wait(timeout=120) == 0, p.text()
+    assert "script done: 4000 poses" in p.text()                 # exact count from the schedule
+    wait_until(lambda: len(poses) > 1000, 10, what="poses")
+    z = np.array([m.pose.position.z for _, m in graph.snapshot(poses)])
+    assert z.min() < 0.1 + 0.01 - 0.009                           # pressed below the surface ...
+    assert z.max() > 0.1 + 0.01 + 0.019                           # ... and released above it
+    assert all(m.header.frame_id == "device" for _, m in graph.snapshot(poses)[-10:])
