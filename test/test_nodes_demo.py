@@ -1,0 +1,73 @@
+"""demo_session runs a whole session with no device, ends by itself, summarises, leaves nothing."""
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("rclpy")
+
+REPO = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.timeout(300)
+
+
+def _session_processes(domain: int) -> list[str]:
+    """Command lines of live processes of this package running in ``domain``."""
+    found = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            env = (d / "environ").read_bytes().split(b"\0")
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        if f"ROS_DOMAIN_ID={domain}".encode() in env and "deform_sim_ros" in cmd:
+            found.append(f"{d.name}: {cmd}")
+    return found
+
+
+def _run(ros_env, tmp_path, *args, timeout=240):
+    return subprocess.run([sys.executable, "-m", "deform_sim_ros.demo", "--log-dir", str(tmp_path / "logs"), *args],
+                          env=ros_env, cwd=tmp_path, capture_output=True, text=True, timeout=timeout,
+                          start_new_session=True)
+
+
+def test_sphere_session_runs_records_and_prints_a_summary(ros_env, ros_domain, tmp_path):
+    bag = tmp_path / "bag"
+    r = _run(ros_env, tmp_path, "--seconds", "4", "--out", str(bag))
+    out = r.stdout + r.stderr
+    assert r.returncode == 0, out
+    assert f"ROS_DOMAIN_ID={ros_domain}" in out                        # the caller's domain is honoured
+    counts = dict(re.findall(r"^(/\S+)\s+(\d+)\s", r.stdout, re.M))
+    for topic in ("/operator/pose", "/probe/pose", "/probe/wrench", "/operator/force_feedback",
+                  "/deformable/mesh", "/diagnostics"):
+        assert int(counts[topic]) > 0, topic
+    assert int(counts["/probe/wrench"]) > 1000                        # ~1 kHz for 4 s
+    rate = re.search(r"achieved physics rate: ([\d.]+) Hz", r.stdout)
+    assert rate and float(rate.group(1)) > 0
+    peak = re.search(r"peak force: ([\d.]+) N on /probe/wrench .* ([\d.]+) N on /operator/force_feedback", r.stdout)
+    assert peak and float(peak.group(1)) > 0                          # the scripted press touched the sphere
+    assert float(peak.group(2)) <= 3.3                                # saturated at max_force_n
+    assert "nodes: recorder ok, sim_node ok, probe_node ok, operator_demo ok" in r.stdout
+    assert (bag / "metadata.yaml").is_file() and list(bag.glob("*.mcap"))
+    assert _session_processes(ros_domain) == []
+
+
+def test_flag_session_without_recording(ros_env, ros_domain, tmp_path):
+    r = _run(ros_env, tmp_path, "--scene", "flag", "--seconds", "3", "--no-record")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "scene flag" in r.stdout and "bag: not recorded" in r.stdout
+    assert "nodes: sim_node ok, probe_node ok, operator_demo ok" in r.stdout
+    assert _session_processes(ros_domain) == []
+
+
+def test_a_node_that_fails_makes_the_session_fail(ros_env, ros_domain, tmp_path):
+    r = _run(ros_env, tmp_path, "--scene", "no_such_scene", "--seconds", "3", "--no-record")
+    assert r.returncode == 1
+    # sim_node and operator_demo both load the scene: whichever stops first ends the start-up
+    assert re.search(r"(sim_node|operator_demo) exited with code 2 during start-up", r.stdout)
+    assert "crashed (exit code 2)" in r.stdout and "'scene' = 'no_such_scene'" in r.stdout
+    assert _session_processes(ros_domain) == []
