@@ -1,0 +1,317 @@
+"""The simulation driven to its extremes (issue #5, item 2).
+
+Required behaviour, asserted here:
+- a dt beyond an explicit integrator's bound is substepped automatically (default) — sim.substeps > 1
+  and sim.warnings names it — or refused with a SceneError naming integrator.dt before any step;
+- positions and probe forces are never NaN or Inf;
+- a blow-up that still happens stops the stepping with SimulationDiverged naming the cause, with the
+  state restored to finite values.
+Tests marked xfail(strict=True) document core defects (see their reason); they pass once fixed.
+"""
+import math
+
+import numpy as np
+import pytest
+
+from deform_sim_ros.bench import analytic, scenes
+from deform_sim_ros.core import SceneError, Simulation, SimulationDiverged, load_scene, scene_from_dict
+from deform_sim_ros.core.scene import METHODS
+from deform_sim_ros.core.simulation import State
+
+EXPLICIT = ("forward_euler", "symplectic_euler", "rk4")
+
+
+def build(d):
+    return Simulation(scene_from_dict(d))
+
+
+def finite(sim):
+    return bool(np.all(np.isfinite(sim.positions)) and np.all(np.isfinite(sim.velocities))
+                and np.all(np.isfinite(sim.probe_force)))
+
+
+def step_guarded(sim, n, each=None):
+    """Step n times; return None or the SimulationDiverged raised (after checking the restore)."""
+    for k in range(n):
+        if each is not None:
+            each(sim, k)
+        try:
+            sim.step(1)
+        except SimulationDiverged as exc:
+            assert exc.cause and math.isfinite(exc.time)
+            assert finite(sim), "state not restored to finite values"
+            return exc
+        assert finite(sim), f"non-finite state at step {k} without SimulationDiverged"
+    return None
+
+
+# ------------------------------------------------------------------ stiffness and mass
+@pytest.mark.parametrize("k", [1e5, 1e7])
+def test_very_stiff_flag_is_substepped_and_stays_finite(k):
+    sim = build(scenes.flag(8, 10, stiffness=k, particle_mass=0.01))
+    assert sim.substeps > 1 and sim.h <= sim.dt_bound
+    assert any("substeps" in w and "bound" in w for w in sim.warnings)
+    assert step_guarded(sim, 50) is None
+    assert sim.max_displacement() < 0.1
+
+
+def test_very_stiff_sphere_is_substepped_and_stays_finite():
+    sim = build(scenes.sphere(3, young=1e9))
+    assert sim.substeps > 1 and sim.h <= sim.dt_bound
+    sim.set_probe(scenes.probe_press(sim))
+    assert step_guarded(sim, 5) is None
+
+
+def test_very_soft_flag_without_gravity_stays_finite_and_is_not_substepped():
+    sim = build(scenes.flag(8, 10, stiffness=1e-2, gravity=False, particle_mass=0.01))
+    assert sim.substeps == 1
+    sim.set_probe(scenes.probe_press(sim))
+    assert step_guarded(sim, 2000) is None
+
+
+def test_very_soft_flag_under_gravity_falls_and_is_stopped_with_a_named_cause():
+    """k = 1e-2 N/m cannot carry 0.01 kg particles: the cloth stretches metres; the core stops it."""
+    sim = build(scenes.flag(8, 10, stiffness=1e-2, particle_mass=0.01))
+    exc = step_guarded(sim, 3000)
+    if exc is not None:
+        assert "displacement" in exc.cause
+
+
+def test_very_soft_sphere_stays_finite():
+    sim = build(scenes.sphere(3, young=1.0))
+    sim.set_probe(scenes.probe_press(sim))
+    assert step_guarded(sim, 200) is None
+
+
+@pytest.mark.parametrize("m", [1e-6, 1e3])
+def test_tiny_and_huge_particle_masses(m):
+    # shear = k: the spring damping matrix is then proportional to K (see the xfail below otherwise)
+    sim = build(scenes.flag(8, 10, particle_mass=m, shear=100.0))
+    if m < 1e-3:
+        assert sim.substeps > 1
+    assert step_guarded(sim, 300 if m > 1 else 20) is None
+
+
+@pytest.mark.xfail(strict=True, reason="core defect: Simulation.mode_damping = c + (β/k)·ω_elastic² assumes the "
+                   "spring damping matrix D is proportional to K (one k); with shear_stiffness = k/10 and the same β "
+                   "on every spring, M⁻¹D's largest rate is 3.8e5/s, not the 2.1e5/s used, so the auto-substep h = "
+                   "7.8 µs has h·rate = 3 > 2 and the 8×10 flag with particle_mass 1e-6 diverges on its first step")
+def test_tiny_masses_with_spring_damping_and_soft_shear_are_substepped_enough():
+    sim = build(scenes.flag(8, 10, particle_mass=1e-6))        # shear = k/10, β = 0.05 as the shipped flag
+    assert step_guarded(sim, 20) is None
+
+
+def test_a_mass_so_small_that_max_substeps_is_not_enough_is_refused_before_any_step():
+    with pytest.raises(SceneError) as ei:
+        build(scenes.flag(8, 10, particle_mass=1e-12))
+    assert ei.value.field == "integrator.dt" and "substeps" in str(ei.value)
+
+
+def test_huge_density_sphere():
+    d = scenes.sphere(3)
+    d["model"]["density"] = 1e7
+    sim = build(d)
+    sim.set_probe(scenes.probe_press(sim))
+    assert step_guarded(sim, 100) is None
+
+
+# ------------------------------------------------------------------ dt from 1e-6 to 0.05 s
+@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("dt", [1e-6, 1e-4, 1e-3, 1e-2, 0.05])
+def test_dt_range_on_the_flag(method, dt):
+    d = scenes.flag(8, 10, method=method, dt=dt)
+    sim = build(d)
+    if method in EXPLICIT:
+        assert sim.h <= sim.dt_bound * (1 + 1e-12)
+        if dt > sim.dt_bound:
+            assert sim.substeps > 1 and any(f"{dt:g}" in w for w in sim.warnings)
+    n = max(2, min(100, int(0.05 / dt)))
+    if method == "implicit_euler":
+        n = min(n, 20)
+    sim.set_probe(scenes.probe_press(sim))
+    assert step_guarded(sim, n) is None
+
+
+@pytest.mark.parametrize("method", EXPLICIT)
+def test_refuse_raises_scene_error_naming_integrator_dt_before_any_step(method):
+    d = scenes.flag(8, 10, method=method, dt=0.05, on_unstable="refuse")
+    with pytest.raises(SceneError) as ei:
+        build(d)
+    assert ei.value.field == "integrator.dt" and ei.value.value == 0.05
+    assert "bound" in str(ei.value) or "≤" in str(ei.value)
+
+
+@pytest.mark.xfail(strict=True, reason="core defect: simulation.py _configure_integrator appends "
+                   "'> max_substeps N' to the refusal message when need <= max_substeps (the condition is "
+                   "inverted): on_unstable='refuse' says 'that needs substeps ≥ 2 > max_substeps 1000', and a refusal because "
+                   "need > max_substeps (particle_mass 1e-12: 'needs substeps ≥ 118820875') does not say max_substeps")
+def test_refusal_message_names_max_substeps_exactly_when_that_is_the_reason():
+    with pytest.raises(SceneError) as ei:
+        build(scenes.flag(8, 10, dt=0.005, on_unstable="refuse"))      # needs 2 substeps
+    assert "> max_substeps" not in str(ei.value)
+    with pytest.raises(SceneError) as ei:
+        build(scenes.flag(8, 10, particle_mass=1e-12))                  # needs ~1e8 > 1000
+    assert "max_substeps" in str(ei.value)
+
+
+def test_default_dt_beyond_bound_on_the_shipped_sphere_is_substepped():
+    sim = Simulation(load_scene("sphere").with_integrator(dt=0.01))
+    assert sim.substeps > 1 and sim.h <= sim.dt_bound and sim.warnings
+    sim.set_probe(scenes.probe_press(sim))
+    assert step_guarded(sim, 5) is None
+
+
+# ------------------------------------------------------------------ wind
+def test_hurricane_wind_on_the_shipped_flag_is_finite_or_stopped_with_a_named_cause():
+    """70 m/s on the k = 100 N/m flag: ~25 N per particle stretches the cloth by metres."""
+    sc = load_scene("flag_wind")
+    import dataclasses
+    sim = Simulation(dataclasses.replace(sc, forces=dataclasses.replace(sc.forces, wind=(70.0, 0.0, 0.0))))
+    exc = step_guarded(sim, 3000)
+    if exc is not None:
+        assert "displacement" in exc.cause or "non-finite" in exc.cause
+
+
+def test_hurricane_wind_on_a_stiff_flag_stays_finite_and_bounded():
+    sim = build(scenes.flag(8, 10, wind=[70.0, 0.0, 0.0], stiffness=1e4))
+    assert step_guarded(sim, 2000) is None
+    assert sim.max_displacement() < 1.0
+
+
+@pytest.mark.xfail(strict=True, reason="core defect: the auto-substep bound ignores quadratic drag: its "
+                   "linearisation is a damping rate 2·C_a·|v − w|/m (here 2·0.5·70/0.01 = 7000/s, so h·rate = 3.5 > 2 "
+                   "at the chosen h = 0.5 ms) and the explicit drag overshoots: SimulationDiverged after 9 ms")
+def test_strong_drag_in_hurricane_wind_is_substepped_not_diverged():
+    sim = build(scenes.flag(8, 10, wind=[70.0, 0.0, 0.0], stiffness=1e4, drag=0.5))
+    assert step_guarded(sim, 100) is None
+
+
+# ------------------------------------------------------------------ probe deep and fast
+@pytest.mark.parametrize("method", ["symplectic_euler", "implicit_euler"])
+@pytest.mark.parametrize("speed", [1.0, 20.0])
+def test_probe_driven_deep_and_fast_into_the_sphere(method, speed):
+    sim = build(scenes.sphere(3, method=method))
+    top = float(np.max(sim.rest_positions[:, 2]))
+
+    def drive(s, k):       # from just above the top, at `speed` m/s, down to 5 cm below the centre
+        s.set_probe([0.0, 0.0, max(top + 0.01 - speed * k * s.dt, -0.05)])
+    forces = []
+    exc = step_guarded(sim, int(0.16 / (speed * sim.dt)) + 5, each=lambda s, k: (drive(s, k), forces.append(s.probe_force)))
+    if exc is not None:
+        assert exc.cause
+    assert np.all(np.isfinite(forces))
+
+
+def _winding(x, faces, p):
+    """Generalised winding number of point p w.r.t. the closed mesh (1 inside, 0 outside)."""
+    a, b, c = x[faces[:, 0]] - p, x[faces[:, 1]] - p, x[faces[:, 2]] - p
+    la, lb, lc = (np.linalg.norm(v, axis=1) for v in (a, b, c))
+    num = np.einsum("ij,ij->i", a, np.cross(b, c))
+    den = la * lb * lc + np.einsum("ij,ij->i", a, b) * lc + np.einsum("ij,ij->i", b, c) * la + np.einsum("ij,ij->i", c, a) * lb
+    return float(np.sum(2.0 * np.arctan2(num, den)) / (4.0 * math.pi))
+
+
+@pytest.mark.xfail(strict=True, reason="core defect: probe tunnelling. kernels.contact_forces skips every face "
+                   "with delta >= probe_radius before its inside test, so once the probe centre is more than "
+                   "probe_radius behind the surface of the closed body the contact force is exactly zero while "
+                   "the probe is still inside (sphere level 3, probe at 5 m/s: |F| = 0 from step 25 on, centre inside by winding number; level 4 from step 10)")
+def test_probe_inside_the_closed_body_always_feels_a_force():
+    sim = build(scenes.sphere(3))
+    top = float(np.max(sim.rest_positions[:, 2]))
+    for k in range(40):
+        c = np.array([0.0, 0.0, top + 0.01 - 5.0 * k * sim.dt])
+        sim.set_probe(c)
+        sim.step(1)
+        if _winding(np.asarray(sim.positions), np.asarray(sim.faces), c) > 0.5:
+            assert np.linalg.norm(sim.probe_force) > 0.0, f"no force with the probe centre inside, step {k}"
+
+
+# ------------------------------------------------------------------ degenerate geometry
+def test_coincident_particles_and_zero_length_springs_give_finite_forces():
+    sim = build(scenes.flag(8, 10, gravity=False))
+    x = np.array(sim.rest_positions)
+    C = sim.scene.body.cols
+    x[C + 1] = x[C + 2]                 # two free neighbours on one point: a zero-length spring
+    x[2 * C + 3] = x[2 * C + 4] = x[3 * C + 3]   # three on one point
+    sim.set_state(State(x, np.zeros_like(x), 0, np.zeros(3)))
+    sim.set_probe(x[C + 2] + [0.0, 0.01, 0.0])
+    assert step_guarded(sim, 200) is None
+
+
+def test_whole_cloth_collapsed_to_one_point_stays_finite():
+    sim = build(scenes.flag(8, 10, gravity=False, pole=False))
+    x = np.tile(np.asarray(sim.rest_positions).mean(axis=0), (len(sim.positions), 1))
+    x[sim.pinned] = np.asarray(sim.rest_positions)[sim.pinned]
+    sim.set_state(State(x, np.zeros_like(x), 0, np.zeros(3)))
+    exc = step_guarded(sim, 200)
+    if exc is not None:
+        assert exc.cause
+
+
+def test_tiny_grid_spacing_is_substepped_or_refused_never_nan():
+    d = scenes.flag(8, 10)
+    d["body"]["spacing"] = 1e-7
+    try:
+        sim = build(d)
+    except SceneError as exc:
+        assert exc.field == "integrator.dt"
+        return
+    assert step_guarded(sim, 20) is None
+
+
+def test_mesh_file_with_coincident_vertices(tmp_path):
+    trimesh = pytest.importorskip("trimesh")
+    box = trimesh.creation.icosphere(subdivisions=2, radius=0.1)
+    f = np.array(box.faces)
+    first = f[:5, 0].copy()
+    v = np.vstack([box.vertices, box.vertices[first]])       # coincident copies of five vertices
+    f[:5, 0] = len(box.vertices) + np.arange(5)              # five faces use the copies
+    path = tmp_path / "dup.obj"
+    trimesh.Trimesh(v, f, process=False).export(path)
+    for model in ({"type": "mass_spring", "particle_mass": 0.001, "stiffness": 100.0},
+                  {"type": "navier_fd", "young": 4e4, "poisson": 0.3, "damping": 5.0}):
+        d = {"body": {"shape": "mesh", "path": str(path)}, "model": model,
+             "constraints": [{"pin": {"below_z": -0.08}}], "contact": {"probe_radius": 0.01, "stiffness": 5e6}}
+        sim = build(d)
+        assert len(sim.positions) == len(box.vertices)       # coincident points merged
+        sim.set_probe(scenes.probe_press(sim))
+        assert step_guarded(sim, 100) is None
+
+
+# ------------------------------------------------------------------ forced blow-ups
+@pytest.mark.parametrize("method", EXPLICIT)
+def test_forced_blow_up_raises_with_the_cause_and_restores_a_finite_state(method):
+    d = scenes.flag(8, 10, method=method, dt=0.05, on_unstable="ignore")
+    sim = build(d)
+    assert sim.substeps == 1
+    exc = step_guarded(sim, 500)
+    assert exc is not None, "dt = 15× the bound with on_unstable=ignore did not diverge"
+    assert method in str(exc) and ("non-finite" in exc.cause or "displacement" in exc.cause)
+    assert sim.time <= exc.time
+    sim.step(1)                                     # the restored state can be stepped again (or raise again)
+
+
+def test_forced_blow_up_of_the_sphere_restores_the_last_good_state():
+    sim = build(scenes.sphere(3, dt=0.01, on_unstable="ignore", initial=0.005))
+    good = None
+    with pytest.raises(SimulationDiverged) as ei:
+        for _ in range(200):
+            good = sim.get_state()
+            sim.step(1)
+    assert finite(sim) and sim.steps <= good.steps
+    assert "h=0.01" in str(ei.value)
+
+
+@pytest.mark.xfail(strict=True, reason="core defect: energy growth is not detected. Undamped forward Euler "
+                   "(warned 'no stable step') on one spring with no energy input grows its energy 1.6e4× in "
+                   "1000 steps of 1 ms and keeps stepping; only |x − X| > 10 body sizes stops a run")
+def test_energy_growth_without_energy_input_stops_the_stepping():
+    a = analytic.spring_case(0.0)
+    sim = build(scenes.with_integrator(a.scene_dict, method="forward_euler", dt=1e-3))
+    x0, v0 = a.initial()
+    sim.set_state(State(x0, v0, 0, np.zeros(3)))
+    e0 = sim.energy()
+    with pytest.raises(SimulationDiverged) as ei:
+        sim.step(1000)
+        assert sim.energy() < 1e3 * e0
+    assert "energy" in ei.value.cause
