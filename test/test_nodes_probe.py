@@ -124,8 +124,9 @@ def test_stale_operator_input_drops_feedback_to_zero_and_the_probe_holds(launch,
     rig.stream(1.5, pose_fn=lambda i: (0.0, 0.0, 0.1 - 1e-6 * i), force_fn=lambda i: (0.0, 0.0, 2.0))
     live = [m.wrench.force.z for _, m in graph.snapshot(rig.fb)]
     assert live and max(live) == pytest.approx(2.0)
-    n_probe = len(rig.probe)
     t_stop = time.monotonic()
+    time.sleep(0.2)                                             # poses still in flight arrive
+    n_probe = len(rig.probe)
     # the operator goes silent; the simulation keeps pressing with 2 N
     rig.stream(1.0, force_fn=lambda i: (0.0, 0.0, 2.0))
     late = [m.wrench.force.z for t, m in graph.snapshot(rig.fb) if t > t_stop + 0.5]

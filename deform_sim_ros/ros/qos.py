@@ -2,12 +2,13 @@
 
 Publishers offer RELIABLE so that every subscriber matches (a reliable writer serves both
 reliable and best-effort readers; the recorder subscribes with what the writers offer).
-Subscribers on the 1 kHz haptic topics ask BEST_EFFORT with a short history: the newest sample
-is the one that matters, and a lost sample is replaced 1 ms later rather than retransmitted.
+Subscribers on the 1 kHz haptic topics ask BEST_EFFORT with a history of one: the newest sample
+is the one that matters (a queue of older ones is latency: 5 queued poses at 1 kHz are 5 ms), and
+a lost sample is replaced 1 ms later rather than retransmitted.
 
 - :data:`HAPTIC_PUB`  /operator/pose, /probe/pose, /probe/wrench, /operator/force_feedback, the
   driver command topics: reliable, keep_last 10, volatile.
-- :data:`HAPTIC_SUB`  subscriptions to those: best_effort, keep_last 5.
+- :data:`HAPTIC_SUB`  subscriptions to those: best_effort, keep_last 1.
 - :data:`MESH`        /deformable/mesh: reliable, keep_last 1 (a late frame is superseded).
 - :data:`APPLIED`     /deformable/probe_applied: reliable, keep_last 1000, transient_local, so a
   recorder that joins a little late still receives the applied poses it needs to re-simulate.
@@ -18,7 +19,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 HAPTIC_PUB = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                         reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
-HAPTIC_SUB = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5,
+HAPTIC_SUB = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                         reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)
 MESH = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                   reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)

@@ -1,0 +1,300 @@
+#!/usr/bin/env python3
+"""Benchmark of the ROS nodes: physics rate and jitter, end-to-end haptic latency. Prints tables.
+
+    .venv/bin/python scripts/bench_ros.py [--seconds 10] [--spin-windows 0,200,500] [--executors events,single]
+
+A. sim_node with the level-4 sphere (2562 vertices, 5120 triangles) publishing the mesh at 30 Hz
+   while a probe presses the sphere at 1 kHz: achieved physics rate and tick-period jitter, from
+   sim_node's own /diagnostics (period = time between tick starts, measured in the loop thread),
+   and the inter-arrival times of /probe/wrench at a subscriber in this process. One row per
+   ``spin_window_us`` setting (the yield-wait before each deadline: CPU traded for jitter).
+B. End-to-end latency from an /operator/pose message to the /operator/force_feedback message it
+   causes: this process publishes /operator/pose at 1 kHz through sim_node + probe_node for
+   ``--seconds``, alternating every 10 ms between a pose 3 mm clear of the sphere's top and one
+   2 mm into it. The latency of a phase change is the time from sending its first pose to
+   receiving the first feedback that reflects it (non-zero force after a press, zero after a
+   release); probe_node's rate limit and speed guard are opened up so that they do not filter
+   the square wave. One row per executor kind.
+
+Every process runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and one ROS_DOMAIN_ID (the
+caller's, else 100–149 by pid). Numbers depend on the load of the machine: run it on a quiet one.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+TOP = 0.1 + 0.01            # sphere radius + probe radius, m
+
+
+def _env():
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1",
+               PYTHONPATH=str(REPO))
+    env.setdefault("ROS_DOMAIN_ID", str(100 + os.getpid() % 50))
+    env.pop("ROS_STATIC_PEERS", None)
+    os.environ.update(ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=env["ROS_DOMAIN_ID"])
+    return env
+
+
+def _start(name, params, env, log_dir):
+    argv = [sys.executable, "-m", f"deform_sim_ros.nodes.{name}", "--ros-args"]
+    for k, v in params.items():
+        argv += ["-p", f"{k}:={v}"]
+    out = open(log_dir / f"{name}.log", "w")
+    return subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+
+
+def _stop(p):
+    if p.poll() is None:
+        os.killpg(p.pid, signal.SIGINT)
+        try:
+            p.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+
+
+def _cpu_s(pid):
+    """User + system CPU seconds of a process (Linux /proc)."""
+    try:
+        f = (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()
+        return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError):
+        return float("nan")
+
+
+class Bench:
+    """This process's node: publishers, subscribers, an EventsExecutor in a thread."""
+
+    def __init__(self):
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import PoseStamped, WrenchStamped
+        from rclpy.qos import QoSProfile
+
+        from deform_sim_ros.ros import cdr, qos
+        from deform_sim_ros.ros.executor import make_executor
+
+        self.rclpy, self.cdr = rclpy, cdr
+        rclpy.init()
+        self.node = rclpy.create_node("bench_ros")
+        self.lock = threading.Lock()
+        self.wrench_rx, self.fb_rx, self.diag = [], [], []
+        self.probe_pub = self.node.create_publisher(PoseStamped, "/probe/pose", qos.HAPTIC_PUB)
+        self.op_pub = self.node.create_publisher(PoseStamped, "/operator/pose", qos.HAPTIC_PUB)
+        self.wrench_sub = self.node.create_subscription(WrenchStamped, "/probe/wrench", self._on_wrench,
+                                                        QoSProfile(depth=100), raw=True)
+        self.node.create_subscription(WrenchStamped, "/operator/force_feedback", self._on_fb,
+                                      QoSProfile(depth=100), raw=True)
+        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, QoSProfile(depth=50))
+        self.ex = make_executor("events")
+        self.ex.add_node(self.node)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self):
+        from rclpy.task import Future
+        never = Future()
+        while not self._stop.is_set():
+            self.ex.spin_until_future_complete(never, timeout_sec=0.1)
+
+    def _on_wrench(self, buf):
+        t = time.perf_counter()
+        with self.lock:
+            self.wrench_rx.append(t)
+
+    def _on_fb(self, buf):
+        t, wall = time.perf_counter(), time.time_ns()
+        sec, nsec, _, f = self.cdr.decode_stamped_vector(buf, 6)
+        with self.lock:
+            # feedback stamp = stamp of the wrench = t0 + s·dt ≈ wall time at which step s started
+            self.fb_rx.append((t, f[0] * f[0] + f[1] * f[1] + f[2] * f[2] > 0.0,
+                               (wall - sec * 1_000_000_000 - nsec) * 1e-6))
+
+    def _on_diag(self, arr):
+        for st in arr.status:
+            if st.name.startswith("sim_node"):
+                with self.lock:
+                    self.diag.append({kv.key: kv.value for kv in st.values})
+
+    def wait(self, pred, timeout, what):
+        t_end = time.monotonic() + timeout
+        while time.monotonic() < t_end:
+            if pred():
+                return
+            time.sleep(0.05)
+        raise RuntimeError(f"timed out waiting for {what}")
+
+    def close(self):
+        self._stop.set()
+        self._thread.join(timeout=5)
+        self.node.destroy_node()
+        self.rclpy.try_shutdown()
+
+
+def _pose_bytes(enc, x, y, z):
+    ns = time.time_ns()
+    return enc.encode((ns // 1_000_000_000, ns % 1_000_000_000), (x, y, z, 0.0, 0.0, 0.0, 1.0))
+
+
+def bench_rate(b: Bench, env, log_dir, seconds, spin_us):
+    from deform_sim_ros.ros import cdr
+    from deform_sim_ros.ros.rate import RateLoop
+
+    sim = _start("sim_node", {"scene": "sphere", "mesh_rate_hz": 30.0, "spin_window_us": spin_us}, env, log_dir)
+    enc = cdr.pose_stamped_encoder("world")
+    try:
+        b.wait(lambda: len(b.wrench_rx) > 100 and b.probe_pub.get_subscription_count() > 0, 120, "sim_node")
+        # a probe pressing 5 mm into the top and sliding slowly, published at 1 kHz
+        loop = RateLoop(1000.0, lambda k: b.probe_pub.publish(
+            _pose_bytes(enc, 0.02 * np.sin(k * 1e-3), 0.0, TOP - 0.005)), "bench_probe").start()
+        time.sleep(2.0)                                     # let the loop reach a steady state
+        with b.lock:
+            b.wrench_rx.clear()
+            n_diag = len(b.diag)
+        cpu0, t0 = _cpu_s(sim.pid), time.monotonic()
+        time.sleep(seconds)
+        cpu = (_cpu_s(sim.pid) - cpu0) / (time.monotonic() - t0)
+        loop.stop()
+        b.wait(lambda: len(b.diag) > n_diag + 1, 10, "diagnostics")
+        with b.lock:
+            rx = np.array(b.wrench_rx)
+            reports = b.diag[n_diag:]
+        d = reports[-1]
+        rates = [float(r["achieved_rate_hz"]) for r in reports if r["achieved_rate_hz"] != "nan"]
+        gaps = np.diff(rx) * 1e3
+        return {"spin_us": spin_us, "rate": np.mean(rates), "rate_min": np.min(rates),
+                "p50": float(d["period_p50_ms"]), "p99": float(d["period_p99_ms"]), "max": float(d["period_max_ms"]),
+                "step50": float(d["step_time_p50_ms"]), "step99": float(d["step_time_p99_ms"]),
+                "rx_rate": len(rx) / seconds, "rx_p99": np.percentile(gaps, 99), "rx_max": gaps.max(),
+                "mesh": float(d["mesh_rate_hz"]), "mesh_enc": float(d["mesh_encode_p50_ms"]),
+                "mesh_pub": float(d["mesh_publish_p50_ms"]), "cpu": cpu * 100}
+    finally:
+        _stop(sim)
+
+
+def bench_latency(b: Bench, env, log_dir, seconds, executor, spin_us):
+    from deform_sim_ros.ros import cdr
+    from deform_sim_ros.ros.rate import RateLoop
+
+    sim = _start("sim_node", {"scene": "sphere", "mesh_rate_hz": 30.0, "executor": executor,
+                              "spin_window_us": spin_us}, env, log_dir)
+    probe = _start("probe_node", {"max_force_rate_n_per_s": 1.0e6, "max_speed_mps": 10.0, "executor": executor,
+                                  "stale_timeout_s": 0.5}, env, log_dir)
+    enc = cdr.pose_stamped_encoder("device")
+    half = 10                                               # poses per phase (10 ms at 1 kHz)
+    z_out, z_in = TOP + 0.003, TOP - 0.002
+    sent = []                                               # (send time, in contact?) of each phase's first pose
+
+    def tick(k):
+        inside = (k // half) % 2 == 1
+        if k % half == 0:
+            sent.append((time.perf_counter(), inside))
+        b.op_pub.publish(_pose_bytes(enc, 0.0, 0.0, z_in if inside else z_out))
+
+    try:
+        b.wait(lambda: b.op_pub.get_subscription_count() > 0 and b.node.count_publishers("/operator/force_feedback")
+               and b.node.count_publishers("/probe/wrench"), 120, "sim_node, probe_node")
+        warm = RateLoop(1000.0, lambda k: b.op_pub.publish(_pose_bytes(enc, 0.0, 0.0, z_out)), "warmup").start()
+        b.wait(lambda: len(b.fb_rx) > 100, 60, "force feedback")
+        time.sleep(1.0)
+        warm.stop()
+        with b.lock:
+            b.fb_rx.clear()
+        cpu0 = (_cpu_s(sim.pid), _cpu_s(probe.pid))
+        t0 = time.monotonic()
+        loop = RateLoop(1000.0, tick, "bench_operator").start()
+        time.sleep(seconds)
+        loop.stop()
+        el = time.monotonic() - t0
+        cpu = ((_cpu_s(sim.pid) - cpu0[0]) / el * 100, (_cpu_s(probe.pid) - cpu0[1]) / el * 100)
+        time.sleep(0.2)
+        with b.lock:
+            fb = list(b.fb_rx)
+        ft = np.array([t for t, _, _ in fb])
+        fs = np.array([s for _, s, _ in fb])
+        back = np.array([d for _, s, d in fb if d < 1000.0])      # step start → feedback here, ms
+        lat, missed = [], 0
+        for i, (ts, inside) in enumerate(sent[1:], start=1):
+            t_next = sent[i + 1][0] if i + 1 < len(sent) else ts + half * 1e-3
+            j = np.searchsorted(ft, ts)
+            hit = np.nonzero(fs[j:] == inside)[0]
+            if len(hit) and ft[j + hit[0]] < t_next + 0.05:
+                lat.append(ft[j + hit[0]] - ts)
+            else:
+                missed += 1
+        lat = np.array(lat) * 1e3
+        return {"executor": executor, "n": len(lat), "missed": missed, "p50": np.percentile(lat, 50),
+                "back50": np.percentile(back, 50), "back99": np.percentile(back, 99),
+                "p90": np.percentile(lat, 90), "p99": np.percentile(lat, 99), "max": lat.max(),
+                "fb_rate": len(fb) / seconds, "cpu_sim": cpu[0], "cpu_probe": cpu[1]}
+    finally:
+        _stop(probe)
+        _stop(sim)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--spin-windows", default="0,200,500", help="spin_window_us values for table A (µs)")
+    ap.add_argument("--latency-spin-window", type=float, default=200.0, help="spin_window_us for table B (µs)")
+    ap.add_argument("--executors", default="events,single", help="executor kinds for table B")
+    ap.add_argument("--skip-rate", action="store_true")
+    ap.add_argument("--skip-latency", action="store_true")
+    a = ap.parse_args(argv)
+    env = _env()
+    log_dir = Path(tempfile.mkdtemp(prefix="bench_ros_"))
+    load = os.getloadavg()
+    print(f"bench_ros: ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']} (loopback), {os.cpu_count()} CPUs, "
+          f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}, logs {log_dir}", flush=True)
+    b = Bench()
+    try:
+        if not a.skip_rate:
+            rows = [bench_rate(b, env, log_dir, a.seconds, float(s)) for s in a.spin_windows.split(",")]
+            print(f"\nA. sim_node, level-4 sphere (5120 triangles), mesh 30 Hz, probe pressing at 1 kHz, {a.seconds:g} s")
+            print("   target: >= 1000 Hz sustained, tick period p99 <= 1.5 ms")
+            hdr = (f"{'spin µs':>8} {'rate Hz':>8} {'min Hz':>7} {'per p50':>8} {'per p99':>8} {'per max':>8} "
+                   f"{'step p50':>9} {'step p99':>9} {'rx Hz':>7} {'rx p99':>7} {'rx max':>7} {'mesh Hz':>8} "
+                   f"{'enc ms':>7} {'pub ms':>7} {'CPU %':>6}")
+            print(hdr)
+            for r in rows:
+                print(f"{r['spin_us']:>8.0f} {r['rate']:>8.1f} {r['rate_min']:>7.1f} {r['p50']:>8.3f} {r['p99']:>8.3f} "
+                      f"{r['max']:>8.2f} {r['step50']:>9.3f} {r['step99']:>9.3f} {r['rx_rate']:>7.1f} "
+                      f"{r['rx_p99']:>7.2f} {r['rx_max']:>7.2f} {r['mesh']:>8.1f} {r['mesh_enc']:>7.3f} "
+                      f"{r['mesh_pub']:>7.3f} {r['cpu']:>6.0f}", flush=True)
+            print("   per = sim_node tick period (ms, its diagnostics); step = sim.step() (ms); rx = /probe/wrench "
+                  "inter-arrival here (ms); enc/pub = mesh CDR encode / publish (ms); CPU = sim_node, % of one core")
+        if not a.skip_latency:
+            b.node.destroy_subscription(b.wrench_sub)           # this process listens to feedback only
+            rows = [bench_latency(b, env, log_dir, a.seconds, ex, a.latency_spin_window)
+                    for ex in a.executors.split(",")]
+            print(f"\nB. /operator/pose -> /operator/force_feedback, 1 kHz input, {a.seconds:g} s, "
+                  f"sim_node spin window {a.latency_spin_window:g} µs")
+            print("   target: p50 <= 1 ms, p99 <= 3 ms")
+            print(f"{'executor':>9} {'samples':>8} {'missed':>7} {'p50 ms':>7} {'p90 ms':>7} {'p99 ms':>7} {'max ms':>7} "
+                  f"{'back p50':>9} {'back p99':>9} {'fb Hz':>7} {'CPU sim':>8} {'CPU probe':>10}")
+            for r in rows:
+                print(f"{r['executor']:>9} {r['n']:>8} {r['missed']:>7} {r['p50']:>7.3f} {r['p90']:>7.3f} "
+                      f"{r['p99']:>7.3f} {r['max']:>7.2f} {r['back50']:>9.3f} {r['back99']:>9.3f} "
+                      f"{r['fb_rate']:>7.1f} {r['cpu_sim']:>8.0f} {r['cpu_probe']:>10.0f}", flush=True)
+            print("   back = from the start of the physics step (its wrench stamp t0 + s·dt) to the feedback "
+                  "arriving here, ms: step + 2 DDS hops + probe_node; the rest of the latency is the way in "
+                  "(2 hops + probe_node) and the wait for the next tick (0–1 ms)")
+    finally:
+        b.close()
+
+
+if __name__ == "__main__":
+    main()
