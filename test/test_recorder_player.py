@@ -88,7 +88,8 @@ SUBSCRIBER = textwrap.dedent('''
             got[topic].append((time.monotonic(), v))
         return f
     for t, k in spec["topics"].items():
-        node.create_subscription(classes[k], t, cb(t, k), QoSProfile(depth=1000))
+        # deep reader history: a busy box may stall this Python loop for a second or more
+        node.create_subscription(classes[k], t, cb(t, k), QoSProfile(depth=20000))
     print("ready", flush=True)
     deadline = time.time() + spec["timeout_s"]
     while time.time() < deadline and len(got[spec["until"]]) < spec["count"]:
@@ -349,11 +350,13 @@ def test_player_plays_the_committed_sample_session(procs, tmp_path):
     procs.wait_for(sub, "ready")
     player = procs.start("player", ["-m", "deform_sim_ros.nodes.player", str(sample),
                                     "--topics", "/probe/wrench", "--wait-for-subscribers", "30",
-                                    "--delay", "1.0"])
+                                    "--delay", "2.0"])
     assert player.wait(timeout=120) == 0, player.log.read_text()
     assert sub.wait(timeout=120) == 0
     got = json.loads(out.read_text())
-    assert [v for _, v in got["/probe/wrench"]] == recorded
+    values = [v for _, v in got["/probe/wrench"]]
+    assert len(values) == len(recorded), [i for i, (a, b) in enumerate(zip(values, recorded)) if a != b][:5]
+    assert values == recorded
     assert got["/operator/pose"] == []
     span = got["/probe/wrench"][-1][0] - got["/probe/wrench"][0][0]
     assert 1.5 < span < 4.0, span  # 2.0 s session at rate 1

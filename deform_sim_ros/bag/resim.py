@@ -45,6 +45,7 @@ class ResimResult:
     tolerance: float
     approximate: bool
     first_mismatch_step: int = None
+    notes: list = field(default_factory=list)
     diffs: np.ndarray = field(default=None, repr=False)
 
     @property
@@ -56,10 +57,11 @@ class ResimResult:
             f"DIFFERS (first beyond tolerance at step {self.first_mismatch_step})")
         how = ("probe centres from /probe/pose by sample and hold (APPROXIMATE: the bag has no "
                f"{APPLIED_TOPIC})") if self.approximate else f"probe centres from {APPLIED_TOPIC}"
-        return (f"resim {self.bag}: scene {self.scene} ({self.method}, dt {self.dt:g} s), "
+        text = (f"resim {self.bag}: scene {self.scene} ({self.method}, dt {self.dt:g} s), "
                 f"{self.steps} steps, {self.compared} wrenches compared; {how}\n"
                 f"max |dF| = {self.max_diff:.3e} N, RMS = {self.rms_diff:.3e} N "
                 f"(tolerance {self.tolerance:g} N): {verdict}")
+        return "\n".join([text] + [f"note: {n}" for n in self.notes])
 
 
 def _series(reader, topic, count):
@@ -111,6 +113,11 @@ def resimulate(bag, scene=None, tolerance=1e-9) -> ResimResult:
             k = max(1, math.ceil((stamp - t0) / dt_ns - 1e-9))
             applied[k] = v  # first step whose time is at or after the stamp
 
+    notes = []
+    first_force = float(np.linalg.norm(wrenches[0][1][:3]))
+    if first_force != 0.0:
+        notes.append(f"the first recorded wrench is {first_force:.3g} N, not 0: the recording "
+                     "seems to start mid-session, while re-simulation starts from rest")
     recorded = {}
     for stamp, v in wrenches:
         recorded[step_of(stamp)] = v[:3]
@@ -119,6 +126,9 @@ def resimulate(bag, scene=None, tolerance=1e-9) -> ResimResult:
         raise ResimError(f"{bag}: wrench stamps are not on the step grid t0 + k*dt")
     diffs = np.zeros(len(recorded))
     order = sorted(recorded)
+    missing = last - len(order)
+    if missing:
+        notes.append(f"{missing} of {last} steps have no recorded wrench (not compared)")
     index = {k: i for i, k in enumerate(order)}
     pending = sorted(k for k in applied if k <= last)
     pi = 0
@@ -140,4 +150,5 @@ def resimulate(bag, scene=None, tolerance=1e-9) -> ResimResult:
     return ResimResult(bag=str(bag), scene=str(scene_name), method=str(sim.scene.integrator.method),
                        dt=sim.dt, steps=last, compared=len(diffs), max_diff=float(diffs.max()),
                        rms_diff=float(np.sqrt(np.mean(diffs ** 2))), tolerance=float(tolerance),
-                       approximate=approximate, first_mismatch_step=first_bad, diffs=diffs)
+                       approximate=approximate, first_mismatch_step=first_bad, notes=notes,
+                       diffs=diffs)
