@@ -119,6 +119,11 @@ def run_speed(args, out: Path) -> None:
           report.markdown_table(rows, cols),
           "\nMeasured elsewhere for the same work (issue #2): "
           + "; ".join(f"{k}: {v} µs" for k, v in speed.MEASURED_ELSEWHERE.items()) + "\n"]
+    solv = speed.implicit_solvers(repeats=5 if args.quick else 9)
+    report.write_csv(solv, out / "implicit_solvers.csv")
+    md += ["\n## Implicit Euler's linear solve, level-4 sphere (h = 1 ms)\n",
+           report.markdown_table(solv, [("solver", "solver"), ("us", "CPU µs"), ("iterations", "CG iterations"),
+                                        ("over_explicit", "× explicit step")])]
     (out / "speed.md").write_text("\n".join(md))
     _say((out / "speed.md").read_text())
 
@@ -129,9 +134,10 @@ def run_components(args, out: Path) -> None:
     rows = components.component_table(quick=args.quick, progress=not args.no_progress)
     report.write_csv(rows, out / "components.csv")
     cols = [("body", "body"), ("component", "component"), ("step_us", "µs/step"), ("delta_us", "Δ µs"),
-            ("delta_pct", "Δ %"), ("kernel_us", "force kernel alone µs")]
+            ("delta_pct", "Δ %"), ("kernel_us", "elastic force kernel called alone from Python µs")]
     md = ["# deform-sim bench --components\n",
-          "One symplectic-Euler step (dt = 1 ms), CPU µs, median of interleaved repeats; Δ against the base.\n",
+          "One symplectic-Euler step (dt = 1 ms; 0.25 ms for the 100×100 cloth), one substep, CPU µs, median of "
+          "interleaved repeats; Δ against the base (differences below ~10 % are within this machine's noise).\n",
           report.markdown_table(rows, cols)]
     (out / "components.md").write_text("\n".join(md))
     _say((out / "components.md").read_text())

@@ -2,7 +2,8 @@
 
 Two measurements, side by side in one run (CPU µs, median over repeats):
 
-- ``step_us`` / ``delta_us``: one symplectic-Euler step (dt = 1 ms, one substep) of a scene
+- ``step_us`` / ``delta_us``: one symplectic-Euler step (dt = 1 ms; 0.25 ms for the 100×100 cloth,
+  whose bound is 0.63 ms; one substep) of a scene
   variant that adds one component to a base scene, and the difference to the base. Public API
   only; the base is the body with its elastic model and pins and nothing else.
 - ``kernel_us``: the compiled force kernel of the elastic model alone (``kernels.spring_forces`` /
@@ -18,7 +19,7 @@ import time
 
 import numpy as np
 
-from deform_sim_ros.core import Simulation, scene_from_dict
+from deform_sim_ros.core import Simulation, SimulationDiverged, scene_from_dict
 
 from . import scenes
 from .progress import Progress
@@ -60,9 +61,12 @@ def _step_us(sim, n, repeats):
         if getattr(sim, "_bench_probe", None) is not None:
             sim.set_probe(sim._bench_probe)
         t0 = time.process_time_ns()
-        sim.step(n)
+        try:
+            sim.step(n)
+        except SimulationDiverged:
+            continue
         ts.append((time.process_time_ns() - t0) / 1e3 / n)
-    return float(statistics.median(ts))
+    return float(statistics.median(ts)) if ts else float("nan")
 
 
 def _kernel_call(sim):
@@ -101,14 +105,15 @@ def _kernel_call(sim):
 def component_table(quick: bool = False, progress: bool = True) -> list[dict]:
     """Variants of one body are timed round-robin (interleaved repeats), so that a change in the
     machine's load hits all of them alike; medians per variant."""
-    reps = 5 if quick else 9
+    reps = 5 if quick else 31
     items = _variants()
     if quick:
         items = [it for it in items if it[0] != "cloth_100x100"]
     built = []
     with scenes.omega_cache(), Progress(len(items) + reps, "bench components", enabled=progress) as bar:
         for body, label, d, probe in items:
-            d = scenes.with_integrator(d, method="symplectic_euler", dt=1e-3, substeps=1, on_unstable="ignore")
+            dt = 2.5e-4 if body == "cloth_100x100" else 1e-3      # the 100×100 cloth's bound is 0.63 ms
+            d = scenes.with_integrator(d, method="symplectic_euler", dt=dt, substeps=1, on_unstable="ignore")
             sim = Simulation(scene_from_dict(d))
             sim._bench_probe = scenes.probe_press(sim) if probe else None
             sim.step(2)
@@ -118,11 +123,13 @@ def component_table(quick: bool = False, progress: bool = True) -> list[dict]:
         samples = {i: [] for i in range(len(built))}
         for _ in range(reps):
             for i, (body, label, sim) in enumerate(built):
-                samples[i].append(_step_us(sim, n_of[body], 1))
+                us = _step_us(sim, n_of[body], 1)
+                if us == us:
+                    samples[i].append(us)
             bar.update("timing round")
     rows, base_us = [], {}
     for i, (body, label, sim) in enumerate(built):
-        us = float(statistics.median(samples[i]))
+        us = float(statistics.median(samples[i])) if samples[i] else float("nan")
         row = {"body": body, "component": label, "step_us": us}
         if label.startswith("base"):
             base_us[body] = us

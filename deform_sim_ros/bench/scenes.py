@@ -145,7 +145,7 @@ def omega_cache(power_above: int = 12000):
         key = _key(K, mass, free)
         if key not in _OMEGA_MEMO:
             n = 3 * int(np.count_nonzero(free))
-            _OMEGA_MEMO[key] = power_omega(K, mass, free) if n > power_above else orig(K, mass, free)
+            _OMEGA_MEMO[key] = power_omega(K, mass, free, iters=1500, rtol=1e-8) if n > power_above else orig(K, mass, free)
         return _OMEGA_MEMO[key]
 
     simmod.omega_max = cached

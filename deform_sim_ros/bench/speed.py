@@ -144,3 +144,58 @@ def speed_table(quick: bool = False, methods=METHODS, progress: bool = True) -> 
                 rows.append(row)
                 bar.update(f"{name} {m}")
     return rows
+
+
+def implicit_solvers(repeats: int = 7, h: float = 1e-3) -> list[dict]:
+    """Issue #5 item 3: the linear solve of one implicit-Euler step of the level-4 sphere.
+
+    A = M(1 + h c) − h² K on the free DOF (Baraff & Witkin eq. 16 with the Navier stiffness) and a
+    right-hand side from a probe-pressed state; times (CPU µs, median) of: the direct SuperLU solve
+    with a factorisation made once (what the core does for Navier bodies), the factorisation
+    itself, and Jacobi-preconditioned CG warm-started from the previous step's solution (rtol
+    1e-10 and 1e-6), against one explicit symplectic step of the same body, measured in this run.
+    """
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    from deform_sim_ros.core import Simulation
+
+    sim = Simulation(load_scene("sphere").with_integrator(substeps=1, on_unstable="ignore"))
+    free = ~sim.pinned
+    dof = np.repeat(free, 3)
+    K = sim.linear_stiffness().tocsr()[dof][:, dof]
+    m = np.repeat(sim.mass[free], 3)
+    c = sim.scene.model.damping
+    A = (sp.diags(m * (1.0 + h * c)) - (h * h) * K).tocsc()
+    sim.set_probe(scenes.probe_press(sim))
+    sim.step(20)
+    bs = []
+    for _ in range(3):
+        x, v = np.asarray(sim.positions), np.asarray(sim.velocities)
+        d = (x - np.asarray(sim.rest_positions)).reshape(-1)[dof]
+        bs.append(h * (K @ d + h * (K @ v.reshape(-1)[dof])))
+        sim.step(1)
+    t_expl = _med(lambda: sim.step(1), repeats, 20)
+    t_fact = _med(lambda: spla.splu(A), max(3, repeats // 2), 1)
+    lu = spla.splu(A)
+    t_solve = _med(lambda: lu.solve(bs[1]), repeats, 10)
+    diag = A.diagonal()
+    pre = spla.LinearOperator(A.shape, matvec=lambda r: r / diag)
+    x_prev = lu.solve(bs[0])
+    Acsr = A.tocsr()
+    rows = [{"solver": "explicit symplectic step (whole step)", "us": t_expl},
+            {"solver": "SuperLU factorisation (once per dt)", "us": t_fact},
+            {"solver": "SuperLU solve (factorised)", "us": t_solve}]
+    for rtol in (1e-10, 1e-6):
+        its = []
+
+        def cg():
+            it = [0]
+            spla.cg(Acsr, bs[1], x0=x_prev, rtol=rtol, atol=0.0, maxiter=500, M=pre,
+                    callback=lambda _x: it.__setitem__(0, it[0] + 1))
+            its.append(it[0])
+        rows.append({"solver": f"PCG (Jacobi, warm start, rtol {rtol:g})", "us": _med(cg, repeats, 5),
+                     "iterations": float(np.median(its))})
+    for r in rows:
+        r["over_explicit"] = r["us"] / t_expl
+    return rows

@@ -124,6 +124,8 @@ def largest_stable_dt(trial: Trial, h_min: float = 1e-7, h_cap: float = H_CAP, r
 
 def measure(scene_dict: dict, method: str, **kw) -> dict:
     steps = kw.pop("steps", 2000)
+    if method == "implicit_euler":      # no bound to find; 200 steps at each of 1e-3, 1e-2, 0.1 s
+        steps = min(steps, 200)
     t0 = time.process_time()
     with scenes.omega_cache():
         tr = Trial(scene_dict, method, steps=steps)

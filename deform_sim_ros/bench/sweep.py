@@ -57,11 +57,27 @@ def _prepare(sim, case: Case):
         sim.set_probe(scenes.probe_press(sim))
 
 
+class TooSlow(Exception):
+    """A point whose projected run time exceeds the per-point budget (reported as skipped)."""
+
+
+POINT_BUDGET_S = 40.0
+
+
 def _run(case: Case, method: str, dt: float, repeats: int):
     """(samples (S,N,3), probe forces (S,3), cost µs/sim s, sim) for one point."""
     d = scenes.with_integrator(case.scene, method=method, dt=float(dt))
     sim = Simulation(scene_from_dict(d))
     n_total = max(1, int(round(case.T / dt)))
+    _prepare(sim, case)
+    t0 = time.process_time()
+    sim.step(1)                                  # warm-up, and a projection of the point's cost
+    one = time.process_time() - t0
+    if one * n_total * repeats > POINT_BUDGET_S:
+        repeats = 1
+        if one * n_total > POINT_BUDGET_S:
+            raise TooSlow(f"projected {one * n_total:.0f} s for {n_total} steps of {one * 1e3:.3g} ms "
+                          f"(> {POINT_BUDGET_S:g} s per point)")
     every = max(1, n_total // case.n_samples)
     chunks = [every] * (n_total // every) + ([n_total % every] if n_total % every else [])
     costs = []
@@ -181,6 +197,8 @@ def run_sweep(quick: bool = False, methods=METHODS, dts=None, cases=None, progre
                             row.update(status="refused", message=str(exc))
                         except SimulationDiverged as exc:
                             row.update(status="diverged", message=str(exc))
+                        except TooSlow as exc:
+                            row.update(status="skipped", message=str(exc))
                         rows.append(row)
                         bar.update(f"{case.name} {method} dt={dt:g}")
     return rows
