@@ -9,14 +9,14 @@ from deform_sim_ros.core import Simulation, load_scene, scene_from_dict
 K, M, L = 10.0, 0.1, 0.1          # N/m, kg, m  → ω = 10 rad/s
 
 
-def one_spring(method="symplectic_euler", dt=1e-3, beta=0.0, amplitude=0.01):
+def one_spring(method="symplectic_euler", dt=1e-3, beta=0.0, amplitude=0.01, energy_guard=True):
     """One free particle on a spring to a pinned one, stretched by ``amplitude`` along x."""
     return Simulation(scene_from_dict({
         "body": {"shape": "grid", "rows": 1, "cols": 2, "spacing": L},
         "model": {"type": "mass_spring", "particle_mass": M, "stiffness": K, "spring_damping": beta},
         "constraints": [{"pin": {"indices": [0]}}],
         "initial": {"vertex": 1, "radial_offset": amplitude},
-        "integrator": {"method": method, "dt": dt, "on_unstable": "ignore"}}))
+        "integrator": {"method": method, "dt": dt, "on_unstable": "ignore", "energy_guard": energy_guard}}))
 
 
 def trace(sim, seconds):
@@ -39,10 +39,18 @@ def test_a_single_spring_oscillates_at_sqrt_k_over_m():
 
 def test_energy_stays_bounded_under_symplectic_euler_and_grows_under_forward_euler():
     _, _, e_sym = trace(one_spring("symplectic_euler", dt=5e-3), 20.0)
-    _, _, e_fwd = trace(one_spring("forward_euler", dt=5e-3), 20.0)
+    _, _, e_fwd = trace(one_spring("forward_euler", dt=5e-3, energy_guard=False), 20.0)
     assert np.max(np.abs(e_sym / e_sym[0] - 1)) < 0.03          # bounded oscillation ~ ωdt/2
     assert e_fwd[-1] / e_fwd[0] > 5.0                             # (1 + ω²dt²)^n growth
     assert np.all(np.diff(e_fwd[::200]) > 0)
+
+
+def test_forward_euler_energy_growth_is_stopped_by_the_energy_guard():
+    from deform_sim_ros.core import SimulationDiverged
+    sim = one_spring("forward_euler", dt=5e-3)
+    with pytest.raises(SimulationDiverged, match="energy grew"):
+        sim.step(4000)
+    assert sim.energy() < 20 * 0.5 * K * 0.01 ** 2          # restored to a good state
 
 
 def test_forward_euler_on_an_undamped_body_warns_that_no_step_is_stable():

@@ -6,7 +6,6 @@ Required behaviour, asserted here:
 - positions and probe forces are never NaN or Inf;
 - a blow-up that still happens stops the stepping with SimulationDiverged naming the cause, with the
   state restored to finite values.
-Tests marked xfail(strict=True) document core defects (see their reason); they pass once fixed.
 """
 import math
 
@@ -92,10 +91,6 @@ def test_tiny_and_huge_particle_masses(m):
     assert step_guarded(sim, 300 if m > 1 else 20) is None
 
 
-@pytest.mark.xfail(strict=True, reason="core defect: Simulation.mode_damping = c + (β/k)·ω_elastic² assumes the "
-                   "spring damping matrix D is proportional to K (one k); with shear_stiffness = k/10 and the same β "
-                   "on every spring, M⁻¹D's largest rate is 3.8e5/s, not the 2.1e5/s used, so the auto-substep h = "
-                   "7.8 µs has h·rate = 3 > 2 and the 8×10 flag with particle_mass 1e-6 diverges on its first step")
 def test_tiny_masses_with_spring_damping_and_soft_shear_are_substepped_enough():
     sim = build(scenes.flag(8, 10, particle_mass=1e-6))        # shear = k/10, β = 0.05 as the shipped flag
     assert step_guarded(sim, 20) is None
@@ -141,10 +136,6 @@ def test_refuse_raises_scene_error_naming_integrator_dt_before_any_step(method):
     assert "bound" in str(ei.value) or "≤" in str(ei.value)
 
 
-@pytest.mark.xfail(strict=True, reason="core defect: simulation.py _configure_integrator appends "
-                   "'> max_substeps N' to the refusal message when need <= max_substeps (the condition is "
-                   "inverted): on_unstable='refuse' says 'that needs substeps ≥ 2 > max_substeps 1000', and a refusal because "
-                   "need > max_substeps (particle_mass 1e-12: 'needs substeps ≥ 118820875') does not say max_substeps")
 def test_refusal_message_names_max_substeps_exactly_when_that_is_the_reason():
     with pytest.raises(SceneError) as ei:
         build(scenes.flag(8, 10, dt=0.005, on_unstable="refuse"))      # needs 2 substeps
@@ -178,9 +169,6 @@ def test_hurricane_wind_on_a_stiff_flag_stays_finite_and_bounded():
     assert sim.max_displacement() < 1.0
 
 
-@pytest.mark.xfail(strict=True, reason="core defect: the auto-substep bound ignores quadratic drag: its "
-                   "linearisation is a damping rate 2·C_a·|v − w|/m (here 2·0.5·70/0.01 = 7000/s, so h·rate = 3.5 > 2 "
-                   "at the chosen h = 0.5 ms) and the explicit drag overshoots: SimulationDiverged after 9 ms")
 def test_strong_drag_in_hurricane_wind_is_substepped_not_diverged():
     sim = build(scenes.flag(8, 10, wind=[70.0, 0.0, 0.0], stiffness=1e4, drag=0.5))
     assert step_guarded(sim, 100) is None
@@ -211,10 +199,6 @@ def _winding(x, faces, p):
     return float(np.sum(2.0 * np.arctan2(num, den)) / (4.0 * math.pi))
 
 
-@pytest.mark.xfail(strict=True, reason="core defect: probe tunnelling. kernels.contact_forces skips every face "
-                   "with delta >= probe_radius before its inside test, so once the probe centre is more than "
-                   "probe_radius behind the surface of the closed body the contact force is exactly zero while "
-                   "the probe is still inside (sphere level 3, probe at 5 m/s: |F| = 0 from step 25 on, centre inside by winding number; level 4 from step 10)")
 def test_probe_inside_the_closed_body_always_feels_a_force():
     sim = build(scenes.sphere(3))
     top = float(np.max(sim.rest_positions[:, 2]))
@@ -302,9 +286,6 @@ def test_forced_blow_up_of_the_sphere_restores_the_last_good_state():
     assert "h=0.01" in str(ei.value)
 
 
-@pytest.mark.xfail(strict=True, reason="core defect: energy growth is not detected. Undamped forward Euler "
-                   "(warned 'no stable step') on one spring with no energy input grows its energy 1.6e4× in "
-                   "1000 steps of 1 ms and keeps stepping; only |x − X| > 10 body sizes stops a run")
 def test_energy_growth_without_energy_input_stops_the_stepping():
     a = analytic.spring_case(0.0)
     sim = build(scenes.with_integrator(a.scene_dict, method="forward_euler", dt=1e-3))

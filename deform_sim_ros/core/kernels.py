@@ -121,13 +121,16 @@ def contact_forces(x, f, faces, prm, closed, probe_out, jac):
     n = x.shape[0]
     near = np.empty(n, dtype=np.bool_)
     any_near = False
+    lo0, lo1, lo2 = math.inf, math.inf, math.inf
+    hi0, hi1, hi2 = -math.inf, -math.inf, -math.inf
     for i in range(n):
         d2 = (x[i, 0] - cx) ** 2 + (x[i, 1] - cy) ** 2 + (x[i, 2] - cz) ** 2
         near[i] = d2 <= reach2
         any_near |= near[i]
-    if not any_near:
-        return 0
-    for t in range(faces.shape[0]):
+        lo0, lo1, lo2 = min(lo0, x[i, 0]), min(lo1, x[i, 1]), min(lo2, x[i, 2])
+        hi0, hi1, hi2 = max(hi0, x[i, 0]), max(hi1, x[i, 1]), max(hi2, x[i, 2])
+    inside_box = lo0 < cx < hi0 and lo1 < cy < hi1 and lo2 < cz < hi2
+    for t in range(faces.shape[0] if any_near else 0):
         ia, ib, ic = faces[t, 0], faces[t, 1], faces[t, 2]
         if not (near[ia] or near[ib] or near[ic]):
             continue
@@ -193,7 +196,101 @@ def contact_forces(x, f, faces, prm, closed, probe_out, jac):
         probe_out[1] -= fy
         probe_out[2] -= fz
         n_contact += 1
+    if n_contact == 0 and closed and inside_box and winding_number(x, faces, cx, cy, cz) > 0.5:
+        n_contact = _tunnelled_contact(x, f, faces, cx, cy, cz, r, kc, probe_out)
     return n_contact
+
+
+@njit(cache=True, nogil=True)
+def winding_number(x, faces, px, py, pz):
+    """Generalised winding number of point p for a closed mesh (1 inside, 0 outside; Jacobson
+    et al. 2013: Σ of the faces' signed solid angles / 4π, Van Oosterom–Strackee formula)."""
+    total = 0.0
+    for t in range(faces.shape[0]):
+        a = x[faces[t, 0]]
+        b = x[faces[t, 1]]
+        c = x[faces[t, 2]]
+        ax, ay, az = a[0] - px, a[1] - py, a[2] - pz
+        bx, by, bz = b[0] - px, b[1] - py, b[2] - pz
+        qx, qy, qz = c[0] - px, c[1] - py, c[2] - pz
+        la = math.sqrt(ax * ax + ay * ay + az * az)
+        lb = math.sqrt(bx * bx + by * by + bz * bz)
+        lc = math.sqrt(qx * qx + qy * qy + qz * qz)
+        det = ax * (by * qz - bz * qy) - ay * (bx * qz - bz * qx) + az * (bx * qy - by * qx)
+        den = la * lb * lc + (ax * bx + ay * by + az * bz) * lc + (bx * qx + by * qy + bz * qz) * la \
+            + (qx * ax + qy * ay + qz * az) * lb
+        total += 2.0 * math.atan2(det, den)
+    return total / (4.0 * math.pi)
+
+
+@njit(cache=True, nogil=True)
+def _tunnelled_contact(x, f, faces, cx, cy, cz, r, kc, probe_out):
+    """The tool centre is inside a closed body and no face is within r (it was driven through
+    faster than the surface follows): the nearest face is pushed with depth r + δ along its
+    inward normal, so the tool keeps feeling the body and is pushed back out."""
+    best, bt, bu, bv, bw = math.inf, -1, 0.0, 0.0, 0.0
+    for t in range(faces.shape[0]):
+        a = x[faces[t, 0]]
+        b = x[faces[t, 1]]
+        c = x[faces[t, 2]]
+        u, v, w = _closest_on_triangle(a, b, c, cx, cy, cz)
+        dx = u * a[0] + v * b[0] + w * c[0] - cx
+        dy = u * a[1] + v * b[1] + w * c[1] - cy
+        dz = u * a[2] + v * b[2] + w * c[2] - cz
+        d2 = dx * dx + dy * dy + dz * dz
+        if d2 < best:
+            best, bt, bu, bv, bw = d2, t, u, v, w
+    if bt < 0:
+        return 0
+    ia, ib, ic = faces[bt, 0], faces[bt, 1], faces[bt, 2]
+    a = x[ia]
+    b = x[ib]
+    c = x[ic]
+    e1x, e1y, e1z = b[0] - a[0], b[1] - a[1], b[2] - a[2]
+    e2x, e2y, e2z = c[0] - a[0], c[1] - a[1], c[2] - a[2]
+    nx = e1y * e2z - e1z * e2y
+    ny = e1z * e2x - e1x * e2z
+    nz = e1x * e2y - e1y * e2x
+    n2 = math.sqrt(nx * nx + ny * ny + nz * nz)
+    if n2 <= 0.0:
+        return 0
+    mag = kc * (r + math.sqrt(best)) * 0.5 * n2
+    fx, fy, fz = -mag * nx / n2, -mag * ny / n2, -mag * nz / n2
+    for vi, wi in ((ia, bu), (ib, bv), (ic, bw)):
+        f[vi, 0] += wi * fx
+        f[vi, 1] += wi * fy
+        f[vi, 2] += wi * fz
+    probe_out[0] -= fx
+    probe_out[1] -= fy
+    probe_out[2] -= fz
+    return 1
+
+
+@njit(cache=True, nogil=True, fastmath=FAST)
+def navier_energy(x, X, nv_e, nv_p, mu, lm):
+    """Elastic energy −½ Σ_i d_i·f_i (J) of the stencil of :func:`navier_forces`, in one pass."""
+    e = 0.0
+    for k in range(nv_e.shape[0]):
+        i, j = nv_e[k, 0], nv_e[k, 1]
+        d0x, d0y, d0z = x[i, 0] - X[i, 0], x[i, 1] - X[i, 1], x[i, 2] - X[i, 2]
+        d1x, d1y, d1z = x[j, 0] - X[j, 0], x[j, 1] - X[j, 1], x[j, 2] - X[j, 2]
+        ddx, ddy, ddz = d1x - d0x, d1y - d0y, d1z - d0z
+        ux, uy, uz = nv_p[k, 0], nv_p[k, 1], nv_p[k, 2]
+        proj = lm * (ddx * ux + ddy * uy + ddz * uz)
+        gx, gy, gz = mu * ddx + proj * ux, mu * ddy + proj * uy, mu * ddz + proj * uz
+        e -= 0.5 * (nv_p[k, 3] * (d0x * gx + d0y * gy + d0z * gz) - nv_p[k, 4] * (d1x * gx + d1y * gy + d1z * gz))
+    return e
+
+
+@njit(cache=True, nogil=True, fastmath=FAST)
+def spring_energy(x, sp_idx, sp_par):
+    """Σ ½ k (|x1 − x2| − l)² (J)."""
+    e = 0.0
+    for s in range(sp_idx.shape[0]):
+        i, j = sp_idx[s, 0], sp_idx[s, 1]
+        L = math.sqrt((x[i, 0] - x[j, 0]) ** 2 + (x[i, 1] - x[j, 1]) ** 2 + (x[i, 2] - x[j, 2]) ** 2)
+        e += 0.5 * sp_par[s, 1] * (L - sp_par[s, 0]) ** 2
+    return e
 
 
 @njit(cache=True, nogil=True, fastmath=FAST)

@@ -30,7 +30,8 @@ Schema (SI units; frame ``world``, z up, REP 103)::
       - pole: {radius: 0.01, restitution: 0.5, friction: 0.8, axis_xy: [0, 0]}
       - floor: {z: -0.5, restitution: 0.2, friction: 0.5}
     contact: {probe_radius: 0.01, stiffness: 2.0e7}   # m, N/m³ (pressure per penetration depth)
-    integrator: {method: symplectic_euler, dt: 1.0e-3, substeps: 1, on_unstable: substep}
+    integrator: {method: symplectic_euler, dt: 1.0e-3, substeps: 1, on_unstable: substep,
+                 max_substeps: 1000, energy_guard: true}
     initial: {vertex: top, radial_offset: 0.01}       # optional perturbation (paper Fig. 3)
 """
 from __future__ import annotations
@@ -143,6 +144,7 @@ class Integrator:
     substeps: int = 1
     on_unstable: str = "substep"
     max_substeps: int = 1000
+    energy_guard: bool = True    # stop when energy grows with nothing feeding it in
 
 
 @dataclass(frozen=True)
@@ -358,12 +360,13 @@ def _constraints(items):
 
 def _integrator(d, where="integrator") -> Integrator:
     d = _mapping(d, where)
-    _keys(d, where, {"method", "dt", "substeps", "on_unstable", "max_substeps"})
+    _keys(d, where, {"method", "dt", "substeps", "on_unstable", "max_substeps", "energy_guard"})
     return Integrator(_choice(d, "method", where, "symplectic_euler", METHODS),
                       _num(d, "dt", where, 1e-3, lo=0, hi=0.1, lo_open=True),
                       _int(d, "substeps", where, 1, 1, 100000),
                       _choice(d, "on_unstable", where, "substep", ON_UNSTABLE),
-                      _int(d, "max_substeps", where, 1000, 1, 1000000))
+                      _int(d, "max_substeps", where, 1000, 1, 1000000),
+                      _choice(d, "energy_guard", where, True, (True, False)))
 
 
 def scene_from_dict(d: dict, source: str | None = None, base: Path | None = None) -> Scene:

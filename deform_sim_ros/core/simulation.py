@@ -25,6 +25,8 @@ from .stability import dt_max, omega_max
 from .topology import edges_from_faces
 
 SNAPSHOT_EVERY = 16     # steps between saved "last good" states
+ENERGY_CHECK_EVERY = 64 # steps between energy-growth checks (when nothing feeds energy in)
+ENERGY_GROWTH = 10.0    # growth beyond this many energy scales with no input is a blow-up
 
 
 @dataclass
@@ -91,6 +93,14 @@ class Simulation:
         self._explicit_code = EXPLICIT.get(self.method, -1)
         a = self._model_args   # X, mass, inv_mass, sp_idx, sp_par, nv_e, nv_p, faces, prm, flg
         self._kernel_tail = (self.substeps, self.h, st.xv, a[0], self._mm, *a[3:], self._scratch)
+        # energy-growth guard: only when nothing feeds energy in (no wind; probe still or absent)
+        wind = scene.forces.drag is not None and any(w != 0.0 for w in scene.forces.wind)
+        self._energy_guard = scene.integrator.energy_guard and not wind
+        self._energy_ref = None
+        self._since_energy = 0
+        self._gravity_scale = 0.0
+        if scene.forces.gravity is not None:
+            self._gravity_scale = float(np.sum(self._mass)) * float(np.linalg.norm(scene.forces.gravity)) * self.size
 
     # ------------------------------------------------------------------ build
     def _build_body(self, s: Scene):
@@ -229,9 +239,19 @@ class Simulation:
             om_c = math.sqrt(float(np.max(s.contact.stiffness * 6.0 * self.vertex_area / self._mass)))
         self.omega_contact = om_c
         self.omega_max = math.sqrt(self.omega_elastic ** 2 + om_c ** 2)
-        self.mode_damping = s.model.damping
-        if self._springs is not None and s.model.stiffness > 0:
-            self.mode_damping += s.model.spring_damping / s.model.stiffness * self.omega_elastic ** 2
+        # Damping rate of the fastest-damped mode, a conservative c for the bound (dt_max falls
+        # with both ω and c): mass-proportional c, the springs' β (largest rate of M⁻¹D, D the
+        # damping Jacobian at rest) and quadratic drag linearised at rest in the wind,
+        # ∂F/∂v = −C_a(|r| I + r rᵀ/|r|) whose largest rate is 2 C_a |w| / m.
+        free = ~self.pinned
+        self.rate_spring_damping = 0.0
+        if self._springs is not None and s.model.spring_damping > 0:
+            _, D = self._springs.jacobians(np.asarray(self._X), len(self._X))
+            self.rate_spring_damping = omega_max(D, self._mass, free) ** 2
+        self.rate_drag = 0.0
+        if s.forces.drag is not None and free.any():
+            self.rate_drag = 2.0 * s.forces.drag * float(np.linalg.norm(s.forces.wind)) / float(np.min(self._mass[free]))
+        self.mode_damping = s.model.damping + self.rate_spring_damping + self.rate_drag
         self.dt_bound = dt_max(it.method, self.omega_max, self.mode_damping)
         self.warnings: list[str] = []
         n_sub = it.substeps
@@ -248,8 +268,8 @@ class Simulation:
                 if it.on_unstable == "refuse" or need > it.max_substeps:
                     raise SceneError("integrator.dt", it.dt,
                                      f"dt/substeps ≤ {self.dt_bound:.4g} s for {it.method} (stiffest mode ω_max = "
-                                     f"{self.omega_max:.4g} rad/s); that needs substeps ≥ {need}"
-                                     + (f" > max_substeps {it.max_substeps}" if need <= it.max_substeps else ""))
+                                     f"{self.omega_max:.4g} rad/s, damping rate {self.mode_damping:.4g} /s); that needs "
+                                     f"substeps ≥ {need}" + (f" > max_substeps {it.max_substeps}" if need > it.max_substeps else ""))
                 n_sub = need
                 self.warnings.append(f"dt={it.dt:g} s exceeds the {it.method} bound {self.dt_bound:.4g} s: "
                                      f"stepping with {n_sub} substeps")
@@ -316,6 +336,8 @@ class Simulation:
     def set_probe(self, center, radius: float | None = None) -> None:
         """Place the spherical tool (centre in m, world frame) for the next steps; None removes it."""
         if center is None:
+            if self._flg[kn.F_PROBE]:
+                self._energy_ref = None
             self._flg[kn.F_PROBE] = 0
             return
         if self.scene.contact is None:
@@ -323,6 +345,8 @@ class Simulation:
         c = np.asarray(center, dtype=np.float64)
         if c.shape != (3,) or not np.all(np.isfinite(c)):
             raise ValueError(f"probe centre: got {center!r}; allowed: three finite numbers (m)")
+        if self._flg[kn.F_PROBE] == 0 or not np.array_equal(c, self._prm[kn.P_PROBE:kn.P_PROBE + 3]):
+            self._energy_ref = None                # the tool moved: it can do work on the body
         self._prm[kn.P_PROBE:kn.P_PROBE + 3] = c
         if radius is not None:
             if not (math.isfinite(radius) and radius > 0):
@@ -338,10 +362,39 @@ class Simulation:
         """Advance ``n`` steps of ``dt`` (each of ``substeps`` substeps).
 
         Raises :class:`SimulationDiverged` (after restoring the last good state, at most
-        ``SNAPSHOT_EVERY`` steps old) when positions become non-finite or leave ten body sizes.
+        ``SNAPSHOT_EVERY`` steps old, or the state at the start of this call) when positions
+        become non-finite or leave ten body sizes, or — with ``integrator.energy_guard`` and
+        nothing feeding energy in (no wind, the probe still or absent) — when the energy grows by
+        more than ``ENERGY_GROWTH`` energy scales (checked every ``ENERGY_CHECK_EVERY`` steps).
         """
         if self._since_snapshot >= SNAPSHOT_EVERY:
             self._snapshot()
+        if not self._energy_guard:
+            return self._advance(n)
+        while n > 0:
+            k = min(n, ENERGY_CHECK_EVERY - self._since_energy)
+            self._advance(k)
+            n -= k
+            self._since_energy += k
+            if self._since_energy >= ENERGY_CHECK_EVERY:
+                self._since_energy = 0
+                self._check_energy()
+
+    def _check_energy(self):
+        """Stop when the energy grew far beyond its scale while nothing fed energy in."""
+        e = self.energy()
+        if self._energy_ref is None:
+            scale = abs(e) + self.kinetic_energy() + abs(self.elastic_energy()) + self._gravity_scale + 1e-9
+            self._energy_ref = (e, scale)
+            return
+        e0, scale = self._energy_ref
+        if e - e0 > ENERGY_GROWTH * scale:
+            t = self.time
+            self._restore()
+            raise SimulationDiverged(f"energy grew from {e0:.4g} J to {e:.4g} J with no energy input "
+                                     f"({self.method}, h={self.h:g} s)", t)
+
+    def _advance(self, n):
         st = self._state
         if self._implicit is None:
             status, done = kn.step_explicit(self._explicit_code, n, *self._kernel_tail)
@@ -381,6 +434,7 @@ class Simulation:
 
     def _restore(self):
         self._state.load(self._good)
+        self._energy_ref = None
         self._since_snapshot = 0
         kn.check_state(self._state.x, self._X, self._prm[kn.P_DMAX], self._prm)
 
@@ -388,6 +442,7 @@ class Simulation:
         """Back to the scene's initial state, probe removed, time 0."""
         self._state.load(self._rest_state)
         self._good = self._state.copy()
+        self._energy_ref = None
         kn.check_state(self._state.x, self._X, self._prm[kn.P_DMAX], self._prm)
         self._since_snapshot = 0
         self._flg[kn.F_PROBE] = 0
@@ -401,6 +456,7 @@ class Simulation:
         if state.x.shape != self._X.shape or state.v.shape != self._X.shape:
             raise ValueError(f"state: got shapes {state.x.shape}, {state.v.shape}; allowed: {self._X.shape}")
         self._state.load(state)
+        self._energy_ref = None
         kn.check_state(self._state.x, self._X, self._prm[kn.P_DMAX], self._prm)
         self._snapshot()
 
@@ -410,11 +466,12 @@ class Simulation:
 
     def elastic_energy(self) -> float:
         x = self._state.x
+        a = self._model_args
         e = 0.0
         if self._springs is not None:
-            e += self._springs.energy(x)
+            e += kn.spring_energy(x, a[3], a[4])
         if self._navier is not None:
-            e += self._navier.energy(x - self._X)
+            e += kn.navier_energy(x, self._X, a[5], a[6], self._prm[kn.P_MU], self._prm[kn.P_LM])
         return e
 
     def energy(self) -> float:
