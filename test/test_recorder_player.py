@@ -254,6 +254,26 @@ def test_sigkill_mid_session_keeps_complete_chunks_and_repair_restores(procs, tm
     assert BagReader(bag, allow_truncated=False).truncated == []
 
 
+@pytest.mark.timeout(180)
+def test_all_topics_mode_and_player_stops_on_sigterm(procs, tmp_path):
+    bag = tmp_path / "all"
+    rec = procs.recorder(f"output:={bag}", "all_topics:=true", "discovery_period_s:=0.2")
+    procs.wait_for(rec, "recording to")
+    pub = procs.script("pub", PUBLISHER, {"topics": {"/any/wrench": "wrench", "/other/pose": "pose"},
+                                          "count": 100, "rate_hz": 200, "wait_s": 5})
+    procs.wait_for(pub, "done 100", timeout=90)
+    time.sleep(0.5)
+    assert procs.stop(rec) == 0
+    counts = {t.name: t.message_count for t in BagMetadata.read(bag).topics}
+    assert counts.get("/any/wrench") == 100 and counts.get("/other/pose") == 100, counts
+    assert "/rosout" not in counts and "/parameter_events" not in counts
+    player = procs.start("player", ["-m", "deform_sim_ros.nodes.player", str(bag), "--loop"])
+    time.sleep(6.0)  # start-up, then a few loops of the 0.5 s bag
+    assert player.poll() is None  # looping
+    assert procs.stop(player, signal.SIGTERM) == 0
+    assert "player: published" in player.log.read_text()
+
+
 @pytest.mark.timeout(120)
 def test_recorder_refuses_an_existing_bag(procs, tmp_path):
     bag = tmp_path / "exists"

@@ -137,23 +137,30 @@ class Playback:
                     self._publish_clock(self.start_ns + int((now - wall0) * self.rate))
                     self._next_clock = now + self.clock_period_ns
                 wait = min(wait, max(self._next_clock - now, 0))
+            if wait > 100_000_000:  # long gap in the bag: stay responsive to shutdown
+                if not self.node.context.ok():
+                    return
+                wait = 100_000_000
             time.sleep(wait / 1e9)
 
-    def run_once(self):
+    def run_once(self) -> bool:
+        """One pass over the bag; False when ROS was shut down (SIGINT/SIGTERM) meanwhile."""
         wall0 = time.monotonic_ns()
         self._next_clock = wall0
-        pubs, counts = self.publishers, self.counts
+        pubs, counts, ok = self.publishers, self.counts, self.node.context.ok
         for m in self.reader.messages(topics=list(pubs), start_ns=self.start_ns):
             target = wall0 + int((m.log_time_ns - self.start_ns) / self.rate)
             self._sleep_until(target, wall0)
+            if not ok():
+                return False
             pubs[m.topic].publish(m.data)
             counts[m.topic] += 1
+        return True
 
     def run(self) -> dict:
-        while True:
-            self.run_once()
-            if not self.loop:
-                return self.counts
+        while self.run_once() and self.loop:
+            pass
+        return self.counts
 
 
 def main(args=None) -> int:
@@ -206,6 +213,10 @@ def main(args=None) -> int:
         return EXIT_ERROR
     except (KeyboardInterrupt, ExternalShutdownException):
         return 0
+    except Exception:
+        if not rclpy.ok():  # shut down by a signal between the check and the publish
+            return 0
+        raise
     finally:
         if playback is not None:
             total = sum(playback.counts.values())
