@@ -40,7 +40,8 @@ PUBLISHER = textwrap.dedent('''
     q = QoSProfile(depth=a["pub_depth"])
     pubs = {"/probe/pose": node.create_publisher(PoseStamped, "/probe/pose", q),
             "/probe/wrench": node.create_publisher(WrenchStamped, "/probe/wrench", q),
-            "/deformable/mesh": node.create_publisher(Marker, "/deformable/mesh", QoSProfile(depth=10))}
+            "/deformable/mesh": node.create_publisher(Marker, "/deformable/mesh",
+                                                      QoSProfile(depth=min(a["pub_depth"], 100)))}
     pose, wrench = PoseStamped(), WrenchStamped()
     pose.header.frame_id = wrench.header.frame_id = "world"
     mesh = Marker()
@@ -111,7 +112,7 @@ def main(argv=None) -> int:
     ap.add_argument("--mesh-hz", type=float, default=30.0, help="mesh rate, Hz")
     ap.add_argument("--mesh-points", type=int, default=15360, help="Marker points per mesh")
     ap.add_argument("--pub-depth", type=int, default=1000,
-                    help="publisher history depth (keep_last) of pose and wrench")
+                    help="publisher history depth (keep_last) of pose and wrench (mesh: at most 100)")
     ap.add_argument("--domain", type=int, default=197, help="ROS_DOMAIN_ID (< 230)")
     ap.add_argument("--keep", default=None, help="keep the bag in this directory")
     a = ap.parse_args(argv)

@@ -127,10 +127,11 @@ def _make_node_class():
             self._clock = self.get_clock()
             try:
                 self._discover()
-                self.create_timer(float(p["discovery_period_s"]), self._discover)
-                self.create_timer(float(p["chunk_interval_s"]) / 2, self.writer.flush_if_due)
-                self.create_timer(float(p["poll_period_s"]), self._poll,
-                                  clock=Clock(clock_type=ClockType.STEADY_TIME))
+                steady = Clock(clock_type=ClockType.STEADY_TIME)  # timers run under use_sim_time too
+                self.create_timer(float(p["discovery_period_s"]), self._discover, clock=steady)
+                self.create_timer(float(p["chunk_interval_s"]) / 2, self.writer.flush_if_due,
+                                  clock=steady)
+                self.create_timer(float(p["poll_period_s"]), self._poll, clock=steady)
             except BaseException:
                 self.writer.close()
                 raise
@@ -253,11 +254,19 @@ def main(args=None) -> int:
             executor.spin()
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
+        except (OSError, BagError) as exc:  # disk full, output removed, ...: keep what we have
+            print(f"recorder: error: writing {node.writer.path} failed: {exc}", file=sys.stderr)
+            return 1
         return 0
     finally:
         if node is not None:
-            md = node.close()
-            print(summary_line(md, node.writer.path), flush=True)
+            try:
+                md = node.close()
+                print(summary_line(md, node.writer.path), flush=True)
+            except (OSError, BagError) as exc:
+                print(f"recorder: error: closing {node.writer.path} failed: {exc}; "
+                      f"`deform-sim bag repair {node.writer.path}` recovers the complete chunks",
+                      file=sys.stderr)
             node._sub_node.destroy_node()
             node.destroy_node()
         if rclpy.ok():
