@@ -165,6 +165,7 @@ class Playback:
 
 def main(args=None) -> int:
     import rclpy
+    from rclpy.exceptions import NameValidationException, ParameterException
     from rclpy.executors import ExternalShutdownException
     from rclpy.node import Node
     from rclpy.utilities import remove_ros_args
@@ -208,7 +209,7 @@ def main(args=None) -> int:
             time.sleep(float(values["delay_s"]))
         playback.run()
         return 0
-    except (BagError, PlayerError) as exc:
+    except (BagError, PlayerError, ParameterException, NameValidationException) as exc:
         print(f"player: error: {exc}", file=sys.stderr)
         return EXIT_ERROR
     except (KeyboardInterrupt, ExternalShutdownException):

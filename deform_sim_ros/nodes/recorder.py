@@ -236,6 +236,7 @@ def summary_line(md, path) -> str:
 
 def main(args=None) -> int:
     import rclpy
+    from rclpy.exceptions import NameValidationException, ParameterException
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
     from ..bag import BagError
@@ -245,7 +246,7 @@ def main(args=None) -> int:
     try:
         try:
             node = _make_node_class()()
-        except (ParameterError, BagError) as exc:
+        except (ParameterError, BagError, ParameterException, NameValidationException) as exc:
             print(f"recorder: error: {exc}", file=sys.stderr)
             return EXIT_BAD_PARAMETER
         executor = SingleThreadedExecutor()
