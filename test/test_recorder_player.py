@@ -382,6 +382,31 @@ def test_player_plays_the_committed_sample_session(procs, tmp_path):
     assert 1.5 < span < 4.0, span  # 2.0 s session at rate 1
 
 
+@pytest.mark.timeout(180)
+def test_recording_a_replay_on_its_clock_keeps_the_bag_times(procs, tmp_path):
+    """player --clock + recorder use_sim_time: the copy's log times are the original's."""
+    import numpy as np
+
+    sample = REPO / "bags" / "sample_sphere_press"
+    copy = tmp_path / "replay"
+    rec = procs.recorder(f"output:={copy}", "use_sim_time:=true", "topics:=['/probe/wrench']",
+                         "discovery_period_s:=0.1")
+    procs.wait_for(rec, "recording to")
+    player = procs.start("player", ["-m", "deform_sim_ros.nodes.player", str(sample), "--clock",
+                                    "--topics", "/probe/wrench", "--wait-for-subscribers", "30",
+                                    "--delay", "2.0"])
+    assert player.wait(timeout=120) == 0, player.log.read_text()
+    time.sleep(1.0)
+    assert procs.stop(rec) == 0
+    a = np.array([m.log_time_ns for m in BagReader(sample).messages(topics=["/probe/wrench"])])
+    b = np.array([m.log_time_ns for m in BagReader(copy).messages(topics=["/probe/wrench"])])
+    assert len(b) == len(a)
+    err = np.abs(b - a) / 1e6  # ms; /clock comes at 100 Hz, so ~10 ms granularity
+    assert np.median(err) < 50 and err.max() < 500, (np.median(err), err.max())
+    assert [m.data for m in BagReader(copy).messages()] == \
+        [m.data for m in BagReader(sample).messages(topics=["/probe/wrench"])]
+
+
 @pytest.mark.timeout(120)
 def test_player_clear_errors(procs, tmp_path):
     truncated = tmp_path / "trunc"

@@ -10,7 +10,8 @@ Options (command-line flags, or the ROS parameters of the same name, which win):
   loop (bool)                start again at the end, until interrupted
   topics (string[])          play only these topics (default all)
   remap (string[])           'from:=to' topic renames (on the command line: --remap /a=/b)
-  clock (bool)               publish /clock (rosgraph_msgs/Clock) with the bag time
+  clock (bool)               publish /clock (rosgraph_msgs/Clock) with the bag time, from 0.2 s
+                             before the first message of each pass
   clock_rate_hz (double)     /clock publications per second (> 0)
   delay_s (double)           wait before the first message (s), so subscribers can connect
   wait_for_subscribers_s (double)  wait up to S s until every played topic has a subscriber
@@ -27,6 +28,7 @@ import time
 from .recorder import message_class
 
 EXIT_ERROR = 2
+CLOCK_LEAD_S = 0.2  # s between the first /clock and the first message of a pass
 
 
 class PlayerError(ValueError):
@@ -145,6 +147,11 @@ class Playback:
 
     def run_once(self) -> bool:
         """One pass over the bag; False when ROS was shut down (SIGINT/SIGTERM) meanwhile."""
+        if self.clock_pub is not None:
+            # the bag's start time goes out first, so a use_sim_time node has a clock before
+            # the first message arrives
+            self._publish_clock(self.start_ns)
+            time.sleep(CLOCK_LEAD_S)
         wall0 = time.monotonic_ns()
         self._next_clock = wall0
         pubs, counts, ok = self.publishers, self.counts, self.node.context.ok
