@@ -11,4 +11,5 @@ sim_node:
     mesh_color_full_scale_m: 0.01    # m of displacement drawn full red; 0: no per-vertex colours
     publish_clock: false             # /clock with the simulated time (for replays with use_sim_time)
     spin_window_us: 200.0            # µs of yield-wait before each physics deadline (jitter vs CPU)
+    realtime_priority: 0             # SCHED_FIFO priority of the physics thread (0: off; needs CAP_SYS_NICE)
     executor: events                 # events | single

@@ -149,11 +149,12 @@ def _pose_bytes(enc, x, y, z):
     return enc.encode((ns // 1_000_000_000, ns % 1_000_000_000), (x, y, z, 0.0, 0.0, 0.0, 1.0))
 
 
-def bench_rate(b: Bench, env, log_dir, seconds, spin_us):
+def bench_rate(b: Bench, env, log_dir, seconds, spin_us, rt=0):
     from deform_sim_ros.ros import cdr
     from deform_sim_ros.ros.rate import RateLoop
 
-    sim = _start("sim_node", {"scene": "sphere", "mesh_rate_hz": 30.0, "spin_window_us": spin_us}, env, log_dir)
+    sim = _start("sim_node", {"scene": "sphere", "mesh_rate_hz": 30.0, "spin_window_us": spin_us,
+                              "realtime_priority": rt}, env, log_dir)
     enc = cdr.pose_stamped_encoder("world")
     try:
         b.wait(lambda: len(b.wrench_rx) > 100 and b.probe_pub.get_subscription_count() > 0, 120, "sim_node")
@@ -175,7 +176,7 @@ def bench_rate(b: Bench, env, log_dir, seconds, spin_us):
         d = reports[-1]
         rates = [float(r["achieved_rate_hz"]) for r in reports if r["achieved_rate_hz"] != "nan"]
         gaps = np.diff(rx) * 1e3
-        return {"spin_us": spin_us, "rate": np.mean(rates), "rate_min": np.min(rates),
+        return {"spin_us": spin_us, "rt": d.get("realtime", "?"), "rate": np.mean(rates), "rate_min": np.min(rates),
                 "p50": float(d["period_p50_ms"]), "p99": float(d["period_p99_ms"]), "max": float(d["period_max_ms"]),
                 "step50": float(d["step_time_p50_ms"]), "step99": float(d["step_time_p99_ms"]),
                 "rx_rate": len(rx) / seconds, "rx_p99": np.percentile(gaps, 99), "rx_max": gaps.max(),
@@ -185,12 +186,12 @@ def bench_rate(b: Bench, env, log_dir, seconds, spin_us):
         _stop(sim)
 
 
-def bench_latency(b: Bench, env, log_dir, seconds, executor, spin_us):
+def bench_latency(b: Bench, env, log_dir, seconds, executor, spin_us, rt=0):
     from deform_sim_ros.ros import cdr
     from deform_sim_ros.ros.rate import RateLoop
 
     sim = _start("sim_node", {"scene": "sphere", "mesh_rate_hz": 30.0, "executor": executor,
-                              "spin_window_us": spin_us}, env, log_dir)
+                              "spin_window_us": spin_us, "realtime_priority": rt}, env, log_dir)
     probe = _start("probe_node", {"max_force_rate_n_per_s": 1.0e6, "max_speed_mps": 10.0, "executor": executor,
                                   "stale_timeout_s": 0.5}, env, log_dir)
     enc = cdr.pose_stamped_encoder("device")
@@ -236,7 +237,7 @@ def bench_latency(b: Bench, env, log_dir, seconds, executor, spin_us):
             else:
                 missed += 1
         lat = np.array(lat) * 1e3
-        return {"executor": executor, "n": len(lat), "missed": missed, "p50": np.percentile(lat, 50),
+        return {"executor": executor + (f" rt{rt}" if rt else ""), "n": len(lat), "missed": missed, "p50": np.percentile(lat, 50),
                 "back50": np.percentile(back, 50), "back99": np.percentile(back, 99),
                 "p90": np.percentile(lat, 90), "p99": np.percentile(lat, 99), "max": lat.max(),
                 "fb_rate": len(fb) / seconds, "cpu_sim": cpu[0], "cpu_probe": cpu[1]}
@@ -251,6 +252,8 @@ def main(argv=None):
     ap.add_argument("--spin-windows", default="0,200,500", help="spin_window_us values for table A (µs)")
     ap.add_argument("--latency-spin-window", type=float, default=200.0, help="spin_window_us for table B (µs)")
     ap.add_argument("--executors", default="events,single", help="executor kinds for table B")
+    ap.add_argument("--realtime", type=int, default=0,
+                    help="also run each table with sim_node realtime_priority at this SCHED_FIFO priority")
     ap.add_argument("--skip-rate", action="store_true")
     ap.add_argument("--skip-latency", action="store_true")
     a = ap.parse_args(argv)
@@ -263,14 +266,16 @@ def main(argv=None):
     try:
         if not a.skip_rate:
             rows = [bench_rate(b, env, log_dir, a.seconds, float(s)) for s in a.spin_windows.split(",")]
+            if a.realtime:
+                rows += [bench_rate(b, env, log_dir, a.seconds, float(s), a.realtime) for s in a.spin_windows.split(",")]
             print(f"\nA. sim_node, level-4 sphere (5120 triangles), mesh 30 Hz, probe pressing at 1 kHz, {a.seconds:g} s")
             print("   target: >= 1000 Hz sustained, tick period p99 <= 1.5 ms")
-            hdr = (f"{'spin µs':>8} {'rate Hz':>8} {'min Hz':>7} {'per p50':>8} {'per p99':>8} {'per max':>8} "
+            hdr = (f"{'scheduling':>14} {'spin µs':>8} {'rate Hz':>8} {'min Hz':>7} {'per p50':>8} {'per p99':>8} {'per max':>8} "
                    f"{'step p50':>9} {'step p99':>9} {'rx Hz':>7} {'rx p99':>7} {'rx max':>7} {'mesh Hz':>8} "
                    f"{'enc ms':>7} {'pub ms':>7} {'CPU %':>6}")
             print(hdr)
             for r in rows:
-                print(f"{r['spin_us']:>8.0f} {r['rate']:>8.1f} {r['rate_min']:>7.1f} {r['p50']:>8.3f} {r['p99']:>8.3f} "
+                print(f"{r['rt']:>14} {r['spin_us']:>8.0f} {r['rate']:>8.1f} {r['rate_min']:>7.1f} {r['p50']:>8.3f} {r['p99']:>8.3f} "
                       f"{r['max']:>8.2f} {r['step50']:>9.3f} {r['step99']:>9.3f} {r['rx_rate']:>7.1f} "
                       f"{r['rx_p99']:>7.2f} {r['rx_max']:>7.2f} {r['mesh']:>8.1f} {r['mesh_enc']:>7.3f} "
                       f"{r['mesh_pub']:>7.3f} {r['cpu']:>6.0f}", flush=True)
@@ -280,13 +285,15 @@ def main(argv=None):
             b.node.destroy_subscription(b.wrench_sub)           # this process listens to feedback only
             rows = [bench_latency(b, env, log_dir, a.seconds, ex, a.latency_spin_window)
                     for ex in a.executors.split(",")]
+            if a.realtime:
+                rows.append(bench_latency(b, env, log_dir, a.seconds, "events", a.latency_spin_window, a.realtime))
             print(f"\nB. /operator/pose -> /operator/force_feedback, 1 kHz input, {a.seconds:g} s, "
                   f"sim_node spin window {a.latency_spin_window:g} µs")
             print("   target: p50 <= 1 ms, p99 <= 3 ms")
-            print(f"{'executor':>9} {'samples':>8} {'missed':>7} {'p50 ms':>7} {'p90 ms':>7} {'p99 ms':>7} {'max ms':>7} "
+            print(f"{'executor':>12} {'samples':>8} {'missed':>7} {'p50 ms':>7} {'p90 ms':>7} {'p99 ms':>7} {'max ms':>7} "
                   f"{'back p50':>9} {'back p99':>9} {'fb Hz':>7} {'CPU sim':>8} {'CPU probe':>10}")
             for r in rows:
-                print(f"{r['executor']:>9} {r['n']:>8} {r['missed']:>7} {r['p50']:>7.3f} {r['p90']:>7.3f} "
+                print(f"{r['executor']:>12} {r['n']:>8} {r['missed']:>7} {r['p50']:>7.3f} {r['p90']:>7.3f} "
                       f"{r['p99']:>7.3f} {r['max']:>7.2f} {r['back50']:>9.3f} {r['back99']:>9.3f} "
                       f"{r['fb_rate']:>7.1f} {r['cpu_sim']:>8.0f} {r['cpu_probe']:>10.0f}", flush=True)
             print("   back = from the start of the physics step (its wrench stamp t0 + s·dt) to the feedback "

@@ -46,6 +46,7 @@ class Rig:
         self.fb = graph.collect("/operator/force_feedback", WrenchStamped)
         self.diag = graph.collect("/diagnostics", DiagnosticArray)
         self.t_ns = time.time_ns()
+        self.sent = {}                      # header stamp (ns) → device position sent with it
 
     def connected(self, node_proc, timeout=60.0):
         node_proc.wait_for_log("ready", timeout)
@@ -61,7 +62,8 @@ class Rig:
         for i in range(n):
             self.t_ns += int(dt * 1e9)
             if pose_fn is not None:
-                self.pose_pub.publish(_pose(*pose_fn(i), stamp_ns=self.t_ns))
+                self.sent[self.t_ns] = pose_fn(i)
+                self.pose_pub.publish(_pose(*self.sent[self.t_ns], stamp_ns=self.t_ns))
             if force_fn is not None:
                 self.wrench_pub.publish(_wrench(*force_fn(i), stamp_ns=self.t_ns))
             time.sleep(max(0.0, t0 + (i + 1) * dt - time.monotonic()))
@@ -170,6 +172,7 @@ def test_clutch_lets_the_device_recentre_without_moving_the_probe(launch, graph)
     rig = Rig(graph)
     rig.connected(p)
     rig.stream(0.5, pose_fn=lambda i: (0.0, 0.0, 0.15), force_fn=lambda i: (0.0, 0.0, 1.0))
+    time.sleep(0.2)                                             # poses still in flight arrive
     held = graph.snapshot(rig.probe)[-1][1].pose.position
     r = graph.call(SetBool, "/probe_node/clutch", SetBool.Request(data=True))
     assert r.success

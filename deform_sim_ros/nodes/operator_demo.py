@@ -97,7 +97,8 @@ def _make_node_class():
             self._loop.stop()
 
         def _loop_error(self, e):
-            self.get_logger().error(f"script stopped: {type(e).__name__}: {e}")
+            if self.context.ok():               # not the context going down under a loop at SIGINT
+                self.get_logger().error(f"script stopped: {type(e).__name__}: {e}")
 
         def _tick(self, k: int):
             if self._n_total is not None and k >= self._n_total:

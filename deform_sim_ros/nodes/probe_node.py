@@ -116,7 +116,7 @@ def _make_node_class():
             self.create_service(SetBool, "~/clutch", self._on_clutch)
             self._watchdog = RateLoop(p.watchdog_rate_hz, self._watchdog_tick, "probe_watchdog",
                                       on_error=self._loop_error)
-            self._diag = RateLoop(p.diagnostics_rate_hz, lambda k: self._publish_diagnostics(),
+            self._diag = RateLoop(p.diagnostics_rate_hz, lambda k: self._diagnostics_tick(),
                                   "probe_diagnostics", on_error=self._loop_error)
 
         def start(self):
@@ -131,7 +131,8 @@ def _make_node_class():
             self._diag.stop()
 
         def _loop_error(self, e):
-            self.get_logger().error(f"loop stopped: {type(e).__name__}: {e}")
+            if self.context.ok():               # not the context going down under a loop at SIGINT
+                self.get_logger().error(f"loop stopped: {type(e).__name__}: {e}")
 
         # ------------------------------------------------------------- pose path
         def _on_operator_pose(self, buf: bytes):
@@ -225,6 +226,13 @@ def _make_node_class():
             return response
 
         # ------------------------------------------------------------- diagnostics
+        def _diagnostics_tick(self):
+            try:
+                self._publish_diagnostics()
+            except Exception as e:  # noqa: BLE001 - a report is lost, the node goes on
+                if self.context.ok():
+                    self.get_logger().error(f"/diagnostics: {type(e).__name__}: {e}", throttle_duration_sec=10.0)
+
         def _publish_diagnostics(self):
             DiagnosticArray, DiagnosticStatus, KeyValue, _, _ = self._msgs
             rej = dict(self.guard.rejected)

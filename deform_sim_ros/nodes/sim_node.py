@@ -61,6 +61,8 @@ SPEC = [
     P.Param("publish_clock", False, "publish the simulated time on /clock every tick"),
     P.Param("spin_window_us", 200.0, "physics loop: yield-wait this long before each deadline instead of "
             "sleeping (trades CPU for period jitter)", "µs", low=0.0, high=1000.0),
+    P.Param("realtime_priority", 0, "physics thread: SCHED_FIFO priority (0: normal scheduling; needs "
+            "CAP_SYS_NICE, refused → warning)", "", low=0, high=99),
     P.Param("executor", "events", "rclpy executor", choices=EXECUTORS),
 ]
 
@@ -147,6 +149,7 @@ def _make_node_class():
             self.mesh_publish = Ring(256)
             self.n_mesh = 0
             self._diag_prev = None
+            self._rt_warned = False
 
             self._wrench_enc = cdr.wrench_stamped_encoder(p.world_frame)
             self._applied_enc = cdr.pose_stamped_encoder(p.world_frame)
@@ -162,10 +165,11 @@ def _make_node_class():
             self._mesh_encoder = MeshMarkerEncoder(self.sim.faces, self.sim.rest_positions, p.world_frame,
                                                    full_scale_m=p.mesh_color_full_scale_m)
             self._physics = RateLoop(p.physics_rate_hz, self._physics_tick, "physics",
-                                     spin_window_s=p.spin_window_us * 1e-6, on_error=self._loop_error)
+                                     spin_window_s=p.spin_window_us * 1e-6, on_error=self._loop_error,
+                                     realtime_priority=p.realtime_priority)
             self._mesh = (RateLoop(p.mesh_rate_hz, self._mesh_tick, "mesh", on_error=self._loop_error)
                           if p.mesh_rate_hz > 0 else None)
-            self._diag = RateLoop(p.diagnostics_rate_hz, lambda k: self._publish_diagnostics(), "diagnostics",
+            self._diag = RateLoop(p.diagnostics_rate_hz, lambda k: self._diagnostics_tick(), "diagnostics",
                                   on_error=self._loop_error)
 
         def start(self):
@@ -186,7 +190,8 @@ def _make_node_class():
                     loop.stop()
 
         def _loop_error(self, e):
-            self.get_logger().error(f"loop stopped: {type(e).__name__}: {e}")
+            if self.context.ok():               # not the context going down under a loop at SIGINT
+                self.get_logger().error(f"loop stopped: {type(e).__name__}: {e}")
 
         def stamp_of(self, s: int) -> tuple[int, int]:
             """(sec, nanosec) of t_s = t0 + s·dt."""
@@ -294,6 +299,13 @@ def _make_node_class():
             self.n_mesh += 1
 
         # ------------------------------------------------------------- diagnostics (1 Hz thread)
+        def _diagnostics_tick(self):
+            try:
+                self._publish_diagnostics()
+            except Exception as e:  # noqa: BLE001 - a report is lost, the node goes on
+                if self.context.ok():
+                    self.get_logger().error(f"/diagnostics: {type(e).__name__}: {e}", throttle_duration_sec=10.0)
+
         def _publish_diagnostics(self):
             DiagnosticArray, DiagnosticStatus, KeyValue = self._diag_msgs
             self._state_ready.clear()
@@ -345,8 +357,12 @@ def _make_node_class():
                 "mesh_rate_hz": f"{mesh_rate:.2f}", "mesh_messages": n_mesh,
                 "mesh_encode_p50_ms": f"{self.mesh_encode.percentile(50) * 1e3:.3f}",
                 "mesh_publish_p50_ms": f"{self.mesh_publish.percentile(50) * 1e3:.3f}",
-                "triangles": len(self.sim.faces),
+                "triangles": len(self.sim.faces), "realtime": lp.realtime,
             }
+            if lp.realtime.startswith("refused") and not self._rt_warned:
+                self._rt_warned = True
+                self.get_logger().warning(f"realtime_priority {self.p.realtime_priority}: {lp.realtime}; "
+                                          f"running at normal priority")
             st.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
             arr = DiagnosticArray(status=[st])
             arr.header.stamp = self.get_clock().now().to_msg()

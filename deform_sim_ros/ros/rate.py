@@ -11,6 +11,10 @@ it. Never a pure busy-wait: a thread spinning with the GIL held would starve the
 of the same process. On this 2-core VM the wake-up from a sleep is late by 0.1–1 ms at p90–p99,
 so a spin window of 0.2–0.5 ms buys period jitter with CPU (see scripts/bench_ros.py).
 
+Optionally the thread asks for real-time scheduling (SCHED_FIFO at ``realtime_priority``,
+1–99; needs CAP_SYS_NICE): then other processes on a busy machine no longer delay its wake-ups.
+If the request is refused the loop runs at normal priority and :attr:`RateLoop.realtime` says so.
+
 When the callback overruns, the next ticks run back to back until the schedule is met again
 (catch-up, no tick lost). If the loop falls more than ``max_lag_s`` behind (a stall: the machine
 was suspended, a debugger stopped it), it re-anchors the schedule at "now" and counts the ticks it
@@ -49,7 +53,8 @@ class RateLoop:
 
     def __init__(self, rate_hz: float, callback: Callable[[int], None], name: str = "rate_loop",
                  spin_window_s: float = 0.0, max_lag_s: float = 0.25, stats_window: int = 4096,
-                 on_error: Callable[[BaseException], None] | None = None) -> None:
+                 on_error: Callable[[BaseException], None] | None = None,
+                 realtime_priority: int = 0) -> None:
         if not rate_hz > 0:
             raise ValueError(f"rate_hz: got {rate_hz!r}; allowed: > 0 Hz")
         self.period = 1.0 / rate_hz
@@ -57,6 +62,8 @@ class RateLoop:
         self.spin_window_s = max(0.0, float(spin_window_s))
         self.max_lag_s = max(float(max_lag_s), 2 * self.period)
         self.on_error = on_error
+        self.realtime_priority = int(realtime_priority)
+        self.realtime: str = "off"          # "off", "SCHED_FIFO <prio>", or why it was refused
         self.ticks = 0
         self.skipped = 0
         self.error: BaseException | None = None
@@ -92,8 +99,18 @@ class RateLoop:
         while time.perf_counter() < deadline and not self._stop.is_set():
             os.sched_yield()
 
+    def _set_realtime(self) -> None:
+        if self.realtime_priority <= 0:
+            return
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.realtime_priority))
+            self.realtime = f"SCHED_FIFO {self.realtime_priority}"
+        except (OSError, AttributeError) as e:
+            self.realtime = f"refused ({e})"
+
     def _run(self) -> None:
         set_thread_timer_slack(1000)
+        self._set_realtime()
         period = self.period
         start = time.perf_counter() + period
         k = 0                                   # index of the next tick to run

@@ -38,7 +38,7 @@ class Ring:
         """``numpy.percentile`` of the window (q in 0–100, scalar or sequence); ``default`` if empty."""
         v = self.values()
         if not len(v):
-            return default if np.isscalar(q) else [default] * len(q)
+            return default if np.isscalar(q) else np.full(len(q), default)
         return np.percentile(v, q)
 
     def max(self, default: float = float("nan")) -> float:
