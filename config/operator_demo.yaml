@@ -11,6 +11,7 @@ operator_demo:
     stroke_angle: 0.5                # rad, half-arc of a stroke
     flag_point: [0.10, 0.0, 0.75]    # m, where push_flag pushes the hanging flag
     settle_s: 1.0                    # s before the first push (the flag falls and hangs)
+    aim_at_particle: true            # push_flag: aim at the settled cloth particle nearest flag_point
     device_scale: 1.0                # probe_node's scale and offset, to aim in the world
     device_offset: [0.0, 0.0, 0.0]
     frame_id: device

@@ -57,10 +57,12 @@ def test_sphere_session_runs_records_and_prints_a_summary(ros_env, ros_domain, t
 
 
 def test_flag_session_without_recording(ros_env, ros_domain, tmp_path):
-    r = _run(ros_env, tmp_path, "--scene", "flag", "--seconds", "3", "--no-record")
+    r = _run(ros_env, tmp_path, "--scene", "flag", "--seconds", "4", "--no-record")
     assert r.returncode == 0, r.stdout + r.stderr
     assert "scene flag" in r.stdout and "bag: not recorded" in r.stdout
     assert "nodes: sim_node ok, probe_node ok, operator_demo ok" in r.stdout
+    peak = re.search(r"peak force: ([\d.]+) N on /probe/wrench", r.stdout)
+    assert peak and float(peak.group(1)) > 0                          # push_flag met the cloth
     assert _session_processes(ros_domain) == []
 
 

@@ -34,6 +34,8 @@ SPEC = [
             length=3, low=-100.0, high=100.0),
     P.Param("settle_s", 1.0, "push_flag: wait before the first push (the flag falls and hangs)", "s",
             low=0.0, high=600.0),
+    P.Param("aim_at_particle", True, "push_flag: aim at the cloth particle that lies nearest to flag_point "
+            "once the flag has settled (simulated here, without probe, for settle_s + period/2)"),
     P.Param("device_scale", 1.0, "probe_node's scale (to invert its mapping)", "", low=0.0, high=100.0,
             low_open=True),
     P.Param("device_offset", [0.0, 0.0, 0.0], "probe_node's offset (to invert its mapping)", "m", length=3,
@@ -53,13 +55,31 @@ def _motion_from(p):
     kind = p.motion
     if kind == "auto":
         kind = "push_flag" if body.shape == "grid" else "press"
+    flag_point = tuple(p.flag_point)
+    if kind == "push_flag" and p.aim_at_particle:
+        flag_point = _settled_particle_near(scene, flag_point, p.settle_s + 0.5 * p.period)
     center = tuple(body.center)
     radius = float(body.radius) * float(getattr(body, "scale", 1.0) or 1.0)
     probe_r = float(scene.contact.probe_radius) if scene.contact is not None else 0.01
     return Motion(kind=kind, center=center, radius=radius, probe_radius=probe_r, depth=p.depth,
                   clearance=p.clearance, period=p.period, stroke_angle=p.stroke_angle,
-                  flag_point=tuple(p.flag_point), settle_s=p.settle_s,
+                  flag_point=flag_point, settle_s=p.settle_s,
                   device_scale=p.device_scale, device_offset=tuple(p.device_offset))
+
+
+def _settled_particle_near(scene, point, seconds: float) -> tuple[float, float, float]:
+    """Position (m, world) after ``seconds`` without probe of the particle nearest to ``point``.
+
+    A cloth's contact is with its particles: a point between them can let the probe through, and
+    wind moves the cloth out of its rest plane; aiming at a settled particle hits it."""
+    import numpy as np
+
+    from ..core import Simulation
+
+    sim = Simulation(scene)
+    sim.step(max(1, int(round(seconds / sim.dt))))
+    x = np.asarray(sim.positions)
+    return tuple(float(c) for c in x[int(np.argmin(np.linalg.norm(x - np.asarray(point), axis=1)))])
 
 
 def _make_node_class():
@@ -91,7 +111,9 @@ def _make_node_class():
             self._loop.start()
             self.get_logger().info(
                 f"ready: motion {self.motion.kind} at {self.p.rate_hz:g} Hz, depth {self.p.depth} m, "
-                f"period {self.p.period} s, duration {self.p.duration_s or 'forever'} s")
+                f"period {self.p.period} s, duration {self.p.duration_s or 'forever'} s"
+                + (f", flag point {tuple(round(c, 4) for c in self.motion.flag_point)} m"
+                   if self.motion.kind == "push_flag" else ""))
 
         def close(self):
             self._loop.stop()
