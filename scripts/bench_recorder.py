@@ -11,6 +11,11 @@ distinct stamp (pose position.x and wrench force.x carry the send count). The re
 share is (utime + stime) from /proc/<pid>/stat over the wall time of the publishing window, in %
 of one core. After the publisher is done the recorder is stopped with SIGINT and the bag's
 counts are compared with what was sent. Loopback DDS only, in its own domain (--domain).
+
+--pub-depth (default 5000, 5 s at 1 kHz) is the publishers' reliable keep_last depth: when the
+recorder process gets no CPU for longer than depth/rate (other work on a small box), the
+publisher overwrites samples it has not had acknowledged and they are lost before reaching the
+recorder; a small depth measures the machine's scheduling as much as the recorder.
 """
 import argparse
 import json
@@ -111,8 +116,10 @@ def main(argv=None) -> int:
     ap.add_argument("--rate-hz", type=float, default=1000.0, help="pose and wrench rate, Hz")
     ap.add_argument("--mesh-hz", type=float, default=30.0, help="mesh rate, Hz")
     ap.add_argument("--mesh-points", type=int, default=15360, help="Marker points per mesh")
-    ap.add_argument("--pub-depth", type=int, default=1000,
+    ap.add_argument("--pub-depth", type=int, default=5000,
                     help="publisher history depth (keep_last) of pose and wrench (mesh: at most 100)")
+    ap.add_argument("--queue-depth", type=int, default=None,
+                    help="recorder queue_depth parameter (default: the recorder's default)")
     ap.add_argument("--domain", type=int, default=197, help="ROS_DOMAIN_ID (< 230)")
     ap.add_argument("--keep", default=None, help="keep the bag in this directory")
     a = ap.parse_args(argv)
@@ -128,7 +135,8 @@ def main(argv=None) -> int:
     procs = []
     try:
         rec = subprocess.Popen([sys.executable, "-m", "deform_sim_ros.nodes.recorder", "--ros-args",
-                                "-p", f"output:={bag}", "-p", f"topics:={topics}"],
+                                "-p", f"output:={bag}", "-p", f"topics:={topics}"]
+                               + (["-p", f"queue_depth:={a.queue_depth}"] if a.queue_depth else []),
                                stdout=open(rec_log, "w"), stderr=subprocess.STDOUT, env=env,
                                start_new_session=True)
         procs.append(rec)
