@@ -7,7 +7,8 @@ A publisher process sends /probe/pose (PoseStamped) and /probe/wrench (WrenchSta
 --rate-hz (1000) and /deformable/mesh (visualization_msgs/Marker TRIANGLE_LIST, --mesh-points
 15360 = a level-4 icosphere's 5120 triangles) at --mesh-hz (30), for --seconds. Messages are
 serialized once and re-stamped per send (so the publisher itself stays cheap) and each carries a
-distinct stamp (pose position.x and wrench force.x carry the send count). The recorder (`python -m deform_sim_ros.nodes.recorder`) records them; its CPU
+distinct stamp (pose position.x and wrench force.x carry the send count). The recorder
+(`python -m deform_sim_ros.nodes.recorder`) records them; its CPU
 share is (utime + stime) from /proc/<pid>/stat over the wall time of the publishing window, in %
 of one core. After the publisher is done the recorder is stopped with SIGINT and the bag's
 counts are compared with what was sent. Loopback DDS only, in its own domain (--domain).

@@ -93,8 +93,12 @@ def test_resim_is_exact_with_the_same_core(fresh_session):
 
 def test_resim_detects_a_changed_wrench(fresh_session, tmp_path):
     bad = tmp_path / "tampered"
-    _copy(fresh_session, bad, change=lambda topic, i, data:
-          _set_force_x(data, stamped_doubles(data, 6)[1][0] + 1e-6) if topic == "/probe/wrench" and i == 400 else data)
+    def nudge(topic, i, data):  # +1 uN on the force of the 401st wrench (step 401)
+        if topic == "/probe/wrench" and i == 400:
+            return _set_force_x(data, stamped_doubles(data, 6)[1][0] + 1e-6)
+        return data
+
+    _copy(fresh_session, bad, change=nudge)
     result = resimulate(bad)
     assert not result.ok
     assert result.first_mismatch_step == 401

@@ -188,7 +188,8 @@ class McapScan:
                         name, pos = _string(body, 0)
                         md, _ = _map(body, pos)
                     except (struct.error, ValueError, UnicodeDecodeError) as exc:
-                        raise BagCorruptError(f"{self._where(offset)}: malformed metadata record ({exc})") from None
+                        raise BagCorruptError(
+                            f"{self._where(offset)}: malformed metadata record ({exc})") from None
                     self.metadata_records[name] = md
                 elif opcode == OP_HEADER:
                     try:

@@ -145,7 +145,8 @@ def make_sample_session(out, scene="sphere", seconds=2.0, mesh_hz=5.0, overwrite
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m deform_sim_ros.bag.sample", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m deform_sim_ros.bag.sample",
+                                 description=__doc__.split("\n\n")[0])
     ap.add_argument("out", help="bag directory to write")
     ap.add_argument("--scene", default="sphere")
     ap.add_argument("--seconds", type=float, default=2.0, help="session length, s")
