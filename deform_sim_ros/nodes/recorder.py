@@ -120,9 +120,11 @@ def _make_node_class():
             # Subscriptions live on a second node that no executor spins: a steady timer takes
             # every queued message from all of them, so a 1 kHz topic costs one take per
             # message, not one executor round per message.
+            # (no global arguments: a `-r __node:=name` remap must not rename it too; the topic
+            # names it subscribes to are the absolute names found in the graph)
             self._sub_node = Node(f"_{self.get_name()}_subscriptions", namespace=self.get_namespace(),
                                   context=self.context, start_parameter_services=False,
-                                  enable_rosout=False)
+                                  enable_rosout=False, use_global_arguments=False)
             self._use_clock = self.get_parameter("use_sim_time").value
             self._clock = self.get_clock()
             try:
