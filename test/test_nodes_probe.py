@@ -151,9 +151,11 @@ def test_nonfinite_and_jumping_poses_are_rejected_and_counted(launch, graph):
     bad = [(math.nan, 0.0, 0.15), (0.0, math.inf, 0.15), (0.0, 0.0, -math.inf), (0.5, 0.0, 0.15),
            (0.0, -0.3, 0.15)]
     for b in bad:
+        # stamps 2 ms apart (the jumps are 250 and 150 m/s by stamp), sent 50 ms apart so that the
+        # best-effort keep-one subscription sees each of them (none is superseded)
         rig.t_ns += 2_000_000
         rig.pose_pub.publish(_pose(*b, stamp_ns=rig.t_ns))
-        time.sleep(0.002)
+        time.sleep(0.05)
     rig.stream(1.0, pose_fn=good)
     time.sleep(0.3)
     out = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z] for _, m in graph.snapshot(rig.probe)])

@@ -52,15 +52,16 @@ class SimRig:
         while time.monotonic() < t_end:
             self.pose_pub.publish(_probe(z, x))
             time.sleep(0.005)
-        # steady part: wrenches whose step used this centre for ≥ seconds − 0.2 s of simulated time
+        # steady part: the last 0.2 s (simulated) of the steps that used this centre
         ap = [m for _, m in self.g.snapshot(self.applied)
               if m.pose.position.z == z and m.pose.position.x == x]
         assert ap, f"no /deformable/probe_applied for z={z}"
         t_first = _stamp_ns(ap[-1].header)
-        w = [m for _, m in self.g.snapshot(self.wrench) if _stamp_ns(m.header) >= t_first]
-        t_last = _stamp_ns(w[-1].header)
-        f = np.array([[m.wrench.force.x, m.wrench.force.y, m.wrench.force.z]
-                      for m in w if _stamp_ns(m.header) > t_last - 200_000_000])
+        t_end = t_first + int((seconds - 0.05) * NS)
+        wait_until(lambda: self.g.snapshot(self.wrench) and _stamp_ns(self.g.snapshot(self.wrench)[-1][1].header) >= t_end,
+                   30, what="the wrenches of the hold")
+        f = np.array([[m.wrench.force.x, m.wrench.force.y, m.wrench.force.z] for _, m in self.g.snapshot(self.wrench)
+                      if t_end - 200_000_000 < _stamp_ns(m.header) <= t_end])
         assert len(f) > 20
         return f
 
@@ -136,10 +137,17 @@ def test_mesh_marker_carries_5120_triangles_and_diagnostics_report_the_loop(laun
     _stop_cleanly(p)
 
 
-def test_reset_returns_the_body_to_rest(launch, graph):
-    p = launch("sim_node", params={"scene": "sphere", "mesh_rate_hz": 0.0})
+def test_reset_returns_the_body_to_rest_and_clock_carries_the_simulated_time(launch, graph):
+    from rosgraph_msgs.msg import Clock
+
+    p = launch("sim_node", params={"scene": "sphere", "mesh_rate_hz": 0.0, "publish_clock": True})
+    clock = graph.collect("/clock", Clock)
     rig = SimRig(graph)
     rig.connected(p)
+    wait_until(lambda: len(clock) > 100, 30, what="/clock")
+    wrench_stamps = {_stamp_ns(m.header) for _, m in graph.snapshot(rig.wrench)}
+    clock_stamps = [m.clock.sec * NS + m.clock.nanosec for _, m in graph.snapshot(clock)]
+    assert sum(s in wrench_stamps for s in clock_stamps) > 50      # the same t0 + s·dt as the wrenches
     pressed = rig.hold(TOP - 0.005, 1.5)
     assert pressed[:, 2].mean() > 0
     n_diag = len(rig.diag)
