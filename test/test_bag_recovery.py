@@ -141,6 +141,18 @@ def test_corrupt_chunk_is_a_clear_error(tmp_path):
     assert f"at byte {start}: chunk" in r.stderr and len(r.stderr.strip().splitlines()) == 1
 
 
+def test_damaged_record_length_in_a_closed_file_is_corrupt_not_truncated(tmp_path):
+    path = tmp_path / "len"
+    _make_bag(path)
+    mcap = path / "len_0.mcap"
+    start, _ = _chunk_offsets(mcap)[1]
+    data = bytearray(mcap.read_bytes())
+    struct.pack_into("<Q", data, start + 1, 2**40)
+    mcap.write_bytes(bytes(data))
+    with pytest.raises(BagCorruptError, match=rf"at byte {start}: record 0x06 claims"):
+        list(BagReader(path).messages())
+
+
 def test_not_a_bag_missing_and_garbage_inputs(tmp_path):
     with pytest.raises(BagNotFoundError, match="no such bag"):
         BagReader(tmp_path / "nope")

@@ -5,7 +5,8 @@ files but no metadata.yaml (a recorder that did not close), or a single .mcap fi
 file is read record by record from the start (no summary needed): records are length-prefixed,
 so a file cut anywhere yields every record before the cut, in particular every complete chunk.
 A file that ends before its footer is *truncated* (`BagReader.truncated`); damage inside a
-complete record (bad CRC, undecodable chunk, impossible opcode) is *corrupt* (BagCorruptError).
+complete record (bad CRC, undecodable chunk, impossible opcode, in a closed file a length past
+its end) is *corrupt* (BagCorruptError).
 Messages come out in file order, which for our recorder is receive order; data is the
 serialized CDR exactly as stored.
 """
@@ -105,6 +106,21 @@ def _decompress(compression, data, size, where):
     raise BagCorruptError(f"{where}: unknown chunk compression {compression!r} (allowed: zstd, lz4, none)")
 
 
+def has_footer(path) -> bool:
+    """True when the MCAP file ends with a footer record and the magic (it was closed)."""
+    path = Path(path)
+    size = path.stat().st_size
+    with open(path, "rb") as f:
+        if f.read(len(MAGIC)) != MAGIC:
+            raise NotABagError(f"{path}: not an MCAP file (bad magic)")
+        if size < 2 * len(MAGIC) + 29:
+            return False
+        f.seek(size - len(MAGIC) - 29)
+        tail = f.read(29 + len(MAGIC))
+    return tail[-len(MAGIC):] == MAGIC and tail[0] == OP_FOOTER and \
+        _U64.unpack_from(tail, 1)[0] == 20
+
+
 class McapScan:
     """Sequential record reader for one MCAP file that tolerates a missing tail.
 
@@ -126,6 +142,7 @@ class McapScan:
             head = f.read(len(MAGIC))
         if head != MAGIC:
             raise NotABagError(f"{self.path}: not an MCAP file (bad magic {head[:8]!r})")
+        self.closed = has_footer(self.path)
 
     def _where(self, offset):
         return f"{self.path} at byte {offset}"
@@ -143,6 +160,9 @@ class McapScan:
             if opcode == 0:
                 raise BagCorruptError(f"{self._where(offset)}: invalid record opcode 0x00")
             if offset + 9 + length > self.size:
+                if self.closed:  # the file ends with its footer: this length is damage, not a cut
+                    raise BagCorruptError(f"{self._where(offset)}: record 0x{opcode:02x} claims "
+                                          f"{length} bytes, past the end of the file")
                 self.truncated_at = offset
                 return
             body = f.read(length)
@@ -289,16 +309,7 @@ class BagReader:
 
     @staticmethod
     def _has_footer(path: Path) -> bool:
-        size = path.stat().st_size
-        with open(path, "rb") as f:
-            if f.read(len(MAGIC)) != MAGIC:
-                raise NotABagError(f"{path}: not an MCAP file (bad magic)")
-            if size < 2 * len(MAGIC) + 29:
-                return False
-            f.seek(size - len(MAGIC) - 29)
-            tail = f.read(29 + len(MAGIC))
-        return tail[-len(MAGIC):] == MAGIC and tail[0] == OP_FOOTER and \
-            _U64.unpack_from(tail, 1)[0] == 20
+        return has_footer(path)
 
     @property
     def metadata(self) -> BagMetadata:

@@ -15,7 +15,7 @@ from mcap.writer import CompressionType, IndexType, Writer as McapWriter
 
 from .errors import BagError, BagNotFoundError, NotABagError
 from .metadata import METADATA_FILENAME, BagMetadata
-from .reader import BagReader, McapScan
+from .reader import BagReader, McapScan, has_footer
 from .writer import CUSTOM_DATA_RECORD, DEFAULT_CHUNK_INTERVAL_S, DEFAULT_CHUNK_SIZE, LIBRARY, _FdSink
 
 
@@ -116,7 +116,7 @@ def repair(bag, keep_original=False) -> RepairReport:
         raise NotABagError(f"{bag}: not a bag (no .mcap file to repair)")
     report = RepairReport(bag_dir=bag)
     for f in files:
-        if not BagReader._has_footer(f):
+        if not has_footer(f):
             report.dropped_bytes += _rewrite(f, keep_original)
             report.rewritten.append(f)
     md_path = bag / METADATA_FILENAME
