@@ -113,6 +113,7 @@ class Procs:
         self.env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                         ROS_DOMAIN_ID=str(domain), PYTHONPATH=str(REPO), PYTHONUNBUFFERED="1")
         self.env.pop("ROS_STATIC_PEERS", None)
+        self.env.pop("ROS_LOCALHOST_ONLY", None)
 
     def start(self, name, args):
         out = open(self.tmp / f"{name}.log", "w")
