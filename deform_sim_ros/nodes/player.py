@@ -15,6 +15,8 @@ Options (command-line flags, or the ROS parameters of the same name, which win):
   clock_rate_hz (double)     /clock publications per second (> 0)
   delay_s (double)           wait before the first message (s), so subscribers can connect
   wait_for_subscribers_s (double)  wait up to S s until every played topic has a subscriber
+  wait_acked_s (double)      at the end, wait up to S s until reliable subscribers acknowledged
+                             every message (default 5)
 
 Messages are published as the serialized bytes stored in the bag (no deserialisation), each at
 wall time start + (log_time - bag_start) / rate. Publishers offer the recorded QoS
@@ -62,6 +64,7 @@ def _cli(argv):
     ap.add_argument("--clock-rate", dest="clock_rate_hz", type=float, default=100.0)
     ap.add_argument("--delay", dest="delay_s", type=float, default=0.0)
     ap.add_argument("--wait-for-subscribers", dest="wait_for_subscribers_s", type=float, default=0.0)
+    ap.add_argument("--wait-acked", dest="wait_acked_s", type=float, default=5.0)
     return ap.parse_args(argv)
 
 
@@ -169,6 +172,18 @@ class Playback:
             pass
         return self.counts
 
+    def wait_for_acks(self, timeout_s: float) -> bool:
+        """Wait until reliable subscribers acknowledged everything (else the last messages
+        may die with the process); True when all did within timeout_s in total."""
+        from rclpy.duration import Duration
+
+        deadline = time.monotonic() + timeout_s
+        ok = True
+        for pub in self.publishers.values():
+            left = max(0.0, deadline - time.monotonic())
+            ok = pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))) and ok
+        return ok
+
 
 def main(args=None) -> int:
     import rclpy
@@ -191,7 +206,8 @@ def main(args=None) -> int:
                               ("start_offset_s", opts.start_offset_s), ("loop", opts.loop),
                               ("clock", opts.clock), ("clock_rate_hz", opts.clock_rate_hz),
                               ("delay_s", opts.delay_s),
-                              ("wait_for_subscribers_s", opts.wait_for_subscribers_s)):
+                              ("wait_for_subscribers_s", opts.wait_for_subscribers_s),
+                              ("wait_acked_s", opts.wait_acked_s)):
             values[name] = node.declare_parameter(name, default).value
         from rclpy.parameter import Parameter
 
@@ -215,6 +231,9 @@ def main(args=None) -> int:
         if values["delay_s"] > 0:
             time.sleep(float(values["delay_s"]))
         playback.run()
+        if not playback.wait_for_acks(float(values["wait_acked_s"])):
+            node.get_logger().warning(f"not every subscriber acknowledged the last messages "
+                                      f"within {values['wait_acked_s']} s")
         return 0
     except (BagError, PlayerError, ParameterException, NameValidationException) as exc:
         print(f"player: error: {exc}", file=sys.stderr)
