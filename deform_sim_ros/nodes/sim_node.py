@@ -139,6 +139,7 @@ def _make_node_class():
             self.n_nonfinite = 0
             self.n_clamped = 0
             self.n_bad_pose = 0
+            self.n_applied = 0
             self.last_divergence = ""
             self._t_diverged = -math.inf
             self.last_force = (0.0, 0.0, 0.0)
@@ -235,6 +236,7 @@ def _make_node_class():
             if c is not None and c != self._applied:
                 sim.set_probe(c, self._probe_radius)
                 self._applied = c
+                self.n_applied += 1
                 self.pub_applied.publish(self._applied_enc.encode(self.stamp_of(self.step_index + 1),
                                                                   (c[0], c[1], c[2], 0.0, 0.0, 0.0, 1.0)))
             t = time.perf_counter()
@@ -353,7 +355,7 @@ def _make_node_class():
                 "peak_force_n": f"{self.peak_force:.6f}",
                 "diverged_steps": self.n_diverged, "last_divergence": self.last_divergence,
                 "nonfinite_wrenches": self.n_nonfinite, "clamped_wrenches": self.n_clamped,
-                "rejected_probe_poses": self.n_bad_pose,
+                "rejected_probe_poses": self.n_bad_pose, "applied_poses": self.n_applied,
                 "mesh_rate_hz": f"{mesh_rate:.2f}", "mesh_messages": n_mesh,
                 "mesh_encode_p50_ms": f"{self.mesh_encode.percentile(50) * 1e3:.3f}",
                 "mesh_publish_p50_ms": f"{self.mesh_publish.percentile(50) * 1e3:.3f}",
