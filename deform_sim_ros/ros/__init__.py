@@ -2,6 +2,7 @@
 
 - :mod:`.cdr`        CDR (XCDR1, little endian) encoders written from numpy: the 5120-triangle
   Marker in ~0.2 ms instead of ~30 ms through Python message objects.
+- :mod:`.mesh_marker` the body's surface as a TRIANGLE_LIST Marker coloured by displacement.
 - :mod:`.params`     declare + validate node parameters from a spec table.
 - :mod:`.rate`       a thread that runs a callback on an absolute schedule (1 kHz loops).
 - :mod:`.executor`   executor choice (EventsExecutor, fallback SingleThreadedExecutor) and the
