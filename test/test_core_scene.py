@@ -86,8 +86,11 @@ def test_a_missing_value_is_refused():
 
 
 def test_unknown_scene_names_list_the_shipped_ones():
-    with pytest.raises(SceneError, match="sphere"):
+    with pytest.raises(SceneError, match="sphere") as err:
         load_scene("no_such_scene")
+    assert "probe" not in str(err.value)                 # node parameter files are not scenes
+    with pytest.raises(SceneError, match="shipped scene name"):
+        load_scene("probe")
 
 
 def test_yaml_exponents_without_a_sign_are_numbers():

@@ -415,10 +415,23 @@ def resolve_scene_path(name_or_path) -> Path:
     except Exception:
         pass
     for c in candidates:
-        if c.is_file():
+        if c.is_file() and _is_scene_file(c):
             return c
-    shipped = sorted(x.stem for x in CONFIG_DIR.glob("*.yaml")) if CONFIG_DIR.is_dir() else []
-    raise SceneError("scene", str(name_or_path), f"an existing YAML file or a shipped scene name {shipped}")
+    raise SceneError("scene", str(name_or_path), f"an existing YAML file or a shipped scene name {shipped_scenes()}")
+
+
+def _is_scene_file(path: Path) -> bool:
+    """A YAML file with a top-level ``body`` (node parameter files in config/ are not scenes)."""
+    try:
+        data = yaml_load(path.read_text())
+    except (OSError, yaml.YAMLError):
+        return False
+    return isinstance(data, dict) and "body" in data
+
+
+def shipped_scenes() -> list[str]:
+    """Names of the scenes in config/."""
+    return [f.stem for f in sorted(CONFIG_DIR.glob("*.yaml")) if _is_scene_file(f)] if CONFIG_DIR.is_dir() else []
 
 
 def load_scene(name_or_path) -> Scene:
