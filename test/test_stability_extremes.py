@@ -296,3 +296,13 @@ def test_energy_growth_without_energy_input_stops_the_stepping():
         sim.step(1000)
         assert sim.energy() < 1e3 * e0
     assert "energy" in ei.value.cause
+
+
+@pytest.mark.xfail(strict=True, reason="core defect: forward Euler's bound is taken at the stiffest mode only. With "
+                   "spring damping β the core models the mode rate as c + (β/k)ω² (the stiffest mode looks near-critically "
+                   "damped: 1248/s at ω_max = 1300 rad/s, bound 0.74 ms), but forward Euler's per-mode bound c(ω)/ω² is "
+                   "smallest at the softer, underdamped modes: the 50×50 flag at dt = 16 ms gets 25 substeps of 0.64 ms "
+                   "and diverges at t = 0.19 s")
+def test_forward_euler_with_spring_damping_auto_substeps_enough():
+    sim = build(scenes.flag(50, 50, method="forward_euler", dt=0.016))
+    assert step_guarded(sim, 20) is None

@@ -61,7 +61,7 @@ class TooSlow(Exception):
     """A point whose projected run time exceeds the per-point budget (reported as skipped)."""
 
 
-POINT_BUDGET_S = 40.0
+POINT_BUDGET_S = 12.0
 
 
 def _run(case: Case, method: str, dt: float, repeats: int):
@@ -137,25 +137,35 @@ def _ref_at(case: Case, times):
 
 
 def default_cases(quick: bool) -> list[Case]:
-    cases = []
-    T_sp, T_fl = (0.03, 0.1) if quick else (0.1, 0.3)
-    levels = (2, 3) if quick else (2, 3, 4, 5, 6)
-    flags = ((8, 10),) if quick else ((8, 10), (20, 20), (50, 50), (100, 100))
+    """Closed forms first, then flags and spheres interleaved from cheap to expensive (so that a
+    time budget cuts the largest bodies, not a whole model)."""
+    T_sp, T_fl = (0.03, 0.1) if quick else (0.1, 0.2)
     rep = 2 if quick else 3
-    for lv in levels:
-        for probe in (False, True):
-            d = scenes.sphere(lv, initial=None if probe else 0.005)
-            cases.append(Case(d["name"], "navier_fd", "sphere", f"level {lv}", probe, d,
-                              T_sp if lv <= 4 else T_sp / 2, repeats=rep if lv <= 4 else 1))
-    for r, c in flags:
-        for probe in (False, True):
-            d = scenes.flag(r, c)
-            cases.append(Case(d["name"], "mass_spring", "flag", f"{r}x{c}", probe, d,
-                              T_fl if r * c <= 2500 else T_fl / 3, repeats=rep if r * c <= 2500 else 1))
+    cases = []
     for a in (analytic.spring_case(0.0), analytic.spring_case(20.0),
               analytic.sphere_mode_case(2 if quick else 3, periods=1.0 if quick else 3.0)):
         model = "navier_fd" if "sphere" in a.name else "mass_spring"
         cases.append(Case(a.name, model, "analytic", a.name, False, a.scene_dict, a.T, 20, exact=a, repeats=rep))
+
+    def flag_cases(r, c):
+        d = scenes.flag(r, c)
+        big = r * c > 2500
+        return [Case(d["name"], "mass_spring", "flag", f"{r}x{c}", p, d, T_fl / 3 if big else T_fl,
+                     repeats=1 if big else rep) for p in (False, True)]
+
+    def sphere_cases(lv):
+        out = []
+        for p in (False, True):
+            d = scenes.sphere(lv, initial=None if p else 0.005)
+            T = T_sp if lv <= 4 else T_sp / (2 if lv == 5 else 4)
+            out.append(Case(d["name"], "navier_fd", "sphere", f"level {lv}", p, d, T, repeats=rep if lv <= 4 else 1))
+        return out
+
+    order = ([("f", (8, 10)), ("s", 2), ("s", 3)] if quick else
+             [("f", (8, 10)), ("s", 2), ("s", 3), ("s", 4), ("f", (20, 20)), ("s", 5), ("f", (50, 50)),
+              ("f", (100, 100)), ("s", 6)])
+    for kind, arg in order:
+        cases += flag_cases(*arg) if kind == "f" else sphere_cases(arg)
     return cases
 
 
