@@ -6,6 +6,7 @@ Required behaviour, asserted here:
 - positions and probe forces are never NaN or Inf;
 - a blow-up that still happens stops the stepping with SimulationDiverged naming the cause, with the
   state restored to finite values.
+Tests marked xfail(strict=True) document core defects (see their reason); they pass once fixed.
 """
 import math
 

@@ -70,8 +70,9 @@ def _run(case: Case, method: str, dt: float, repeats: int):
     sim = Simulation(scene_from_dict(d))
     n_total = max(1, int(round(case.T / dt)))
     _prepare(sim, case)
+    sim.step(1)                                  # warm-up (first-call dispatch, caches)
     t0 = time.process_time()
-    sim.step(1)                                  # warm-up, and a projection of the point's cost
+    sim.step(1)                                  # a projection of the point's cost
     one = time.process_time() - t0
     if one * n_total * repeats > POINT_BUDGET_S:
         repeats = 1
