@@ -300,8 +300,8 @@ def test_energy_growth_without_energy_input_stops_the_stepping():
 
 
 @pytest.mark.xfail(strict=True, reason="core defect: forward Euler's bound is taken at the stiffest mode only. With "
-                   "spring damping β the core models the mode rate as c + (β/k)ω² (the stiffest mode looks near-critically "
-                   "damped: 1248/s at ω_max = 1300 rad/s, bound 0.74 ms), but forward Euler's per-mode bound c(ω)/ω² is "
+                   "spring damping β the core pairs ω_max with the rate c + the largest rate of M⁻¹D (1248/s at ω_max = "
+                   "1300 rad/s: the stiffest mode looks near-critically damped, bound 0.74 ms), but forward Euler's per-mode bound c(ω)/ω² is "
                    "smallest at the softer, underdamped modes: the 50×50 flag at dt = 16 ms gets 25 substeps of 0.64 ms "
                    "and diverges at t = 0.19 s")
 def test_forward_euler_with_spring_damping_auto_substeps_enough():
