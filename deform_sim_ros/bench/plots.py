@@ -86,8 +86,10 @@ def stability_plot(rows: list[dict], path: Path) -> Path:
             th = np.array([r["theory_dt"] for r in rm])
             ax.loglog(k[~cens], meas[~cens], MARKERS[m], color=COLORS[m], ms=6, mfc="none",
                       label=f"{m.replace('_', ' ')} measured" + (" (finite run)" if m == "forward_euler" else ""))
-            if cens.any():
-                ax.loglog(k[cens], meas[cens], "^", color=COLORS[m], ms=6, label=f"{m.replace('_', ' ')}: stable at every dt ≤ cap")
+            if cens.any():       # drawn side by side (×1.25 per method) so that they do not hide each other
+                nudge = 1.25 ** list(COLORS).index(m)
+                ax.loglog(k[cens] * nudge, meas[cens], "^", color=COLORS[m], ms=5,
+                          label=f"{m.replace('_', ' ')}: stable at every dt ≤ cap")
             if m != "implicit_euler":
                 ax.loglog(k, np.where(np.isfinite(th) & (th > 0), th, np.nan), "-", color=COLORS[m], lw=1,
                           label=f"{m.replace('_', ' ')} theory dt_max(ω_max, c)")
