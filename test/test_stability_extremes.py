@@ -6,7 +6,6 @@ Required behaviour, asserted here:
 - positions and probe forces are never NaN or Inf;
 - a blow-up that still happens stops the stepping with SimulationDiverged naming the cause, with the
   state restored to finite values.
-Tests marked xfail(strict=True) document core defects (see their reason); they pass once fixed.
 """
 import math
 
@@ -85,7 +84,7 @@ def test_very_soft_sphere_stays_finite():
 
 @pytest.mark.parametrize("m", [1e-6, 1e3])
 def test_tiny_and_huge_particle_masses(m):
-    # shear = k: the spring damping matrix is then proportional to K (see the xfail below otherwise)
+    # shear = k: the spring damping matrix is then proportional to K
     sim = build(scenes.flag(8, 10, particle_mass=m, shear=100.0))
     if m < 1e-3:
         assert sim.substeps > 1
@@ -299,11 +298,6 @@ def test_energy_growth_without_energy_input_stops_the_stepping():
     assert "energy" in ei.value.cause
 
 
-@pytest.mark.xfail(strict=True, reason="core defect: forward Euler's bound is taken at the stiffest mode only. With "
-                   "spring damping β the core pairs ω_max with the rate c + the largest rate of M⁻¹D (1248/s at ω_max = "
-                   "1300 rad/s: the stiffest mode looks near-critically damped, bound 0.74 ms), but forward Euler's per-mode bound c(ω)/ω² is "
-                   "smallest at the softer, underdamped modes: the 50×50 flag at dt = 16 ms gets 25 substeps of 0.64 ms "
-                   "and diverges at t = 0.19 s")
 def test_forward_euler_with_spring_damping_auto_substeps_enough():
     sim = build(scenes.flag(50, 50, method="forward_euler", dt=0.016))
     assert step_guarded(sim, 20) is None

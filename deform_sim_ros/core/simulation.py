@@ -252,7 +252,17 @@ class Simulation:
         if s.forces.drag is not None and free.any():
             self.rate_drag = 2.0 * s.forces.drag * float(np.linalg.norm(s.forces.wind)) / float(np.min(self._mass[free]))
         self.mode_damping = s.model.damping + self.rate_spring_damping + self.rate_drag
-        self.dt_bound = dt_max(it.method, self.omega_max, self.mode_damping)
+        damping_for_bound = self.mode_damping
+        if it.method == "forward_euler":
+            # Forward Euler's bound c_m/ω_m² *grows* with damping, so the largest rate is not
+            # conservative. Per mode, c_m/ω_m² = c/ω_m² + xᵀDx/xᵀKx ≥ c/ω_max² + min_s β_s/k_s
+            # (D = Σ β_s P_s, K = Σ k_s P_s at rest); contact stiffness has no β.
+            r_min = 0.0
+            if self._springs is not None and s.model.spring_damping > 0:
+                k = self._springs.par[:, 1]
+                r_min = float(np.min(self._springs.par[k > 0, 2] / k[k > 0])) if np.any(k > 0) else 0.0
+            damping_for_bound = s.model.damping + r_min * self.omega_elastic ** 2
+        self.dt_bound = dt_max(it.method, self.omega_max, damping_for_bound)
         self.warnings: list[str] = []
         n_sub = it.substeps
         h = it.dt / n_sub
