@@ -75,3 +75,24 @@ def test_implicit_euler_is_stable_far_beyond_the_explicit_bound():
     sim.set_probe([0.0, 0.0, 0.105])
     sim.step(100)
     assert np.all(np.isfinite(sim.positions)) and sim.probe_force[2] > 0
+
+
+def test_large_bodies_get_a_quick_conservative_omega_max():
+    from deform_sim_ros.core.stability import omega_max
+    sim = Simulation("sphere")
+    K, free = sim.linear_stiffness(), ~sim.pinned
+    exact = omega_max(K, sim.mass, free)                          # ARPACK
+    quick = omega_max(K, sim.mass, free, arpack_max_dof=100)     # power iteration + margin, Gershgorin cap
+    assert exact == pytest.approx(sim.omega_elastic)
+    assert 1.0 <= quick / exact <= 1.03                           # never optimistic, at most 2.5 % in ω
+
+
+@pytest.mark.timeout(240)
+def test_a_level_5_sphere_builds_without_a_long_eigen_solve():
+    from deform_sim_ros.core import scene_from_dict
+    sim = Simulation(scene_from_dict({"body": {"shape": "icosphere", "level": 5, "radius": 0.1},
+                                      "model": {"type": "navier_fd", "young": 4e4, "poisson": 0.3, "damping": 5.0},
+                                      "constraints": [{"pin": {"below_z": -0.08}}]}))
+    assert len(sim.positions) == 10242 and sim.h <= sim.dt_bound
+    sim.step(5)
+    assert np.all(np.isfinite(sim.positions))

@@ -23,8 +23,16 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 
-def omega_max(K: sp.spmatrix, mass: np.ndarray, free: np.ndarray) -> float:
-    """√|λ_max| of M⁻¹K restricted to the free particles (rad/s). ``free`` is (N,) bool."""
+ARPACK_MAX_DOF = 12000   # above this, ARPACK's k=1 solve can take minutes (level-5 sphere: > 10 min)
+
+
+def omega_max(K: sp.spmatrix, mass: np.ndarray, free: np.ndarray, arpack_max_dof: int = ARPACK_MAX_DOF) -> float:
+    """√|λ_max| of M⁻¹K restricted to the free particles (rad/s). ``free`` is (N,) bool.
+
+    Up to ``arpack_max_dof`` free degrees of freedom: ARPACK (exact to 1e-8). Above: power
+    iteration, which approaches λ_max from below, raised by 5 % and capped by the Gershgorin
+    bound max_i Σ_j |A_ij| ≥ λ_max, so large bodies get a slightly conservative bound quickly.
+    """
     dof = np.repeat(free, 3)
     if not dof.any():
         return 0.0
@@ -35,6 +43,9 @@ def omega_max(K: sp.spmatrix, mass: np.ndarray, free: np.ndarray) -> float:
     if n <= 60:
         lam = np.linalg.eigvals(A.toarray())
         return float(math.sqrt(np.max(np.abs(lam))))
+    if n > arpack_max_dof:
+        gersh = float(np.max(abs(A).sum(axis=1)))
+        return math.sqrt(min(gersh, 1.05 * _power_iteration(A, iters=1000) ** 2))
     try:
         lam = spla.eigs(A, k=1, which="LM", return_eigenvectors=False, tol=1e-8, maxiter=20000)
         return float(math.sqrt(np.max(np.abs(lam))))
@@ -44,15 +55,20 @@ def omega_max(K: sp.spmatrix, mass: np.ndarray, free: np.ndarray) -> float:
         return _power_iteration(A)
 
 
-def _power_iteration(A, iters=2000) -> float:
+def _power_iteration(A, iters=2000, rtol=1e-7) -> float:
+    """√λ_max by power iteration (a lower estimate until converged)."""
     x = np.random.default_rng(0).standard_normal(A.shape[0])
-    lam = 0.0
-    for _ in range(iters):
+    x /= np.linalg.norm(x)
+    lam = prev = 0.0
+    for k in range(iters):
         y = A @ x
         lam = float(np.linalg.norm(y))
         if lam == 0:
             return 0.0
         x = y / lam
+        if k > 50 and abs(lam - prev) <= rtol * lam:
+            break
+        prev = lam
     return math.sqrt(lam)
 
 
