@@ -106,3 +106,10 @@ def test_either_model_on_either_body():
             sim.set_probe([0, 0, 0.105])
         sim.step(300)
         assert np.all(np.isfinite(sim.positions)) and sim.max_displacement() > 0
+
+
+def test_the_compiled_elastic_energy_matches_the_reference_quadratic_form():
+    v, st = stencil(lam=2.0, mu=0.7)
+    d = np.random.default_rng(2).normal(scale=1e-3, size=v.shape)
+    e = kn.navier_energy(v + d, v, *st.edge_arrays(), st.mu, st.lam + st.mu)
+    assert e == pytest.approx(st.energy(d), rel=1e-9) and e > 0

@@ -18,10 +18,10 @@ from __future__ import annotations
 import contextlib
 import copy
 import hashlib
-import math
 
 import numpy as np
-import scipy.sparse as sp
+
+from deform_sim_ros.core.stability import free_operator, power_iteration
 
 SPHERE_R = 0.1
 FLAG_WIDTH = 0.45
@@ -91,32 +91,9 @@ def mean_edge(sim) -> float:
 
 
 # ------------------------------------------------------------------------- ω_max
-def free_operator(K, mass, free):
-    """M⁻¹K on the free degrees of freedom (CSR)."""
-    dof = np.repeat(np.asarray(free, bool), 3)
-    Kf = K.tocsr()[dof][:, dof]
-    return (sp.diags(np.repeat(1.0 / np.asarray(mass)[free], 3)) @ Kf).tocsr()
-
-
 def power_omega(K, mass, free, iters: int = 3000, seed: int = 0, rtol: float = 1e-9) -> float:
     """√|λ_max(M⁻¹K)| by power iteration (independent of ARPACK), rad/s."""
-    A = free_operator(K, mass, free)
-    if A.shape[0] == 0:
-        return 0.0
-    x = np.random.default_rng(seed).standard_normal(A.shape[0])
-    x /= np.linalg.norm(x)
-    lam_prev = 0.0
-    lam = 0.0
-    for k in range(iters):
-        y = A @ x
-        lam = float(np.linalg.norm(y))
-        if lam == 0.0:
-            return 0.0
-        x = y / lam
-        if k > 50 and abs(lam - lam_prev) <= rtol * lam:
-            break
-        lam_prev = lam
-    return math.sqrt(lam)
+    return power_iteration(free_operator(K, mass, free), iters=iters, rtol=rtol, seed=seed)
 
 
 def _key(K, mass, free):

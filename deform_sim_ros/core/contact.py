@@ -23,6 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import kernels as kn
+from .topology import longest_edge
 
 
 def probe_force(positions, faces, center, radius: float, stiffness: float, closed: bool):
@@ -33,8 +34,7 @@ def probe_force(positions, faces, center, radius: float, stiffness: float, close
     prm[kn.P_PR] = radius
     prm[kn.P_KC] = stiffness
     f = np.zeros_like(x)
-    e = np.asarray(faces)
-    prm[kn.P_LREST] = float(max(np.max(np.linalg.norm(x[e[:, a]] - x[e[:, b]], axis=1)) for a, b in ((0, 1), (1, 2), (2, 0))))
+    prm[kn.P_LREST] = longest_edge(x, np.asarray(faces))
     out = np.zeros(3)
     kn.contact_forces(x, f, np.ascontiguousarray(faces, dtype=np.int32), prm, bool(closed), out, np.zeros((0, 3, 3)))
     return out, f

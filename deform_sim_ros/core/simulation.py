@@ -22,7 +22,7 @@ from .mass_spring import SpringSet
 from .navier import NavierStencil
 from .scene import Scene, load_scene
 from .stability import dt_max, omega_max
-from .topology import edges_from_faces
+from .topology import edges_from_faces, longest_edge
 
 SNAPSHOT_EVERY = 16     # steps between saved "last good" states
 ENERGY_CHECK_EVERY = 64 # steps between energy-growth checks (when nothing feeds energy in)
@@ -195,10 +195,7 @@ class Simulation:
             prm[kn.P_KC] = s.contact.stiffness
         flg[kn.F_CLOSED] = int(self.closed)
         prm[kn.P_DMAX] = 10.0 * self.size
-        e = self._faces
-        if len(e):
-            prm[kn.P_LREST] = float(max(np.max(np.linalg.norm(self._X[e[:, a]] - self._X[e[:, b]], axis=1))
-                                        for a, b in ((0, 1), (1, 2), (2, 0))))
+        prm[kn.P_LREST] = longest_edge(self._X, self._faces)
         if self._springs is not None:
             flg[kn.F_SPRINGS] = 1
             sp_idx, sp_par = self._springs.idx, self._springs.par

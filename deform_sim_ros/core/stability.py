@@ -33,31 +33,38 @@ def omega_max(K: sp.spmatrix, mass: np.ndarray, free: np.ndarray, arpack_max_dof
     iteration, which approaches λ_max from below, raised by 5 % and capped by the Gershgorin
     bound max_i Σ_j |A_ij| ≥ λ_max, so large bodies get a slightly conservative bound quickly.
     """
-    dof = np.repeat(free, 3)
-    if not dof.any():
+    if not np.any(free):
         return 0.0
-    Kf = K.tocsr()[dof][:, dof]
-    minv = np.repeat(1.0 / mass[free], 3)
-    A = sp.diags(minv) @ Kf
+    A = free_operator(K, mass, free)
     n = A.shape[0]
     if n <= 60:
         lam = np.linalg.eigvals(A.toarray())
         return float(math.sqrt(np.max(np.abs(lam))))
     if n > arpack_max_dof:
         gersh = float(np.max(abs(A).sum(axis=1)))
-        return math.sqrt(min(gersh, 1.05 * _power_iteration(A, iters=1000) ** 2))
+        return math.sqrt(min(gersh, 1.05 * power_iteration(A, iters=1000) ** 2))
     try:
         lam = spla.eigs(A, k=1, which="LM", return_eigenvectors=False, tol=1e-8, maxiter=20000)
         return float(math.sqrt(np.max(np.abs(lam))))
     except spla.ArpackNoConvergence as exc:  # pragma: no cover - fall back to power iteration
         if len(exc.eigenvalues):
             return float(math.sqrt(np.max(np.abs(exc.eigenvalues))))
-        return _power_iteration(A)
+        return power_iteration(A)
 
 
-def _power_iteration(A, iters=2000, rtol=1e-7) -> float:
-    """√λ_max by power iteration (a lower estimate until converged)."""
-    x = np.random.default_rng(0).standard_normal(A.shape[0])
+def free_operator(K: sp.spmatrix, mass: np.ndarray, free: np.ndarray) -> sp.csr_matrix:
+    """M⁻¹K restricted to the free (unpinned) particles' degrees of freedom (CSR)."""
+    free = np.asarray(free, bool)
+    dof = np.repeat(free, 3)
+    Kf = K.tocsr()[dof][:, dof]
+    return (sp.diags(np.repeat(1.0 / np.asarray(mass)[free], 3)) @ Kf).tocsr()
+
+
+def power_iteration(A, iters: int = 2000, rtol: float = 1e-7, seed: int = 0) -> float:
+    """√λ_max of A by power iteration (independent of ARPACK; a lower estimate until converged)."""
+    if A.shape[0] == 0:
+        return 0.0
+    x = np.random.default_rng(seed).standard_normal(A.shape[0])
     x /= np.linalg.norm(x)
     lam = prev = 0.0
     for k in range(iters):

@@ -18,6 +18,13 @@ def edges_from_faces(faces: NDArray[np.int32]) -> NDArray[np.int32]:
     return np.unique(e, axis=0).astype(np.int32)
 
 
+def longest_edge(x: NDArray[np.float64], faces: NDArray[np.int32]) -> float:
+    """Longest edge (m) of any face at positions ``x``; 0 for no faces."""
+    if len(faces) == 0:
+        return 0.0
+    return float(max(np.max(np.linalg.norm(x[faces[:, a]] - x[faces[:, b]], axis=1)) for a, b in ((0, 1), (1, 2), (2, 0))))
+
+
 def neighbour_csr(n_vertices: int, edges: NDArray[np.int32]):
     """Neighbour lists as CSR arrays ``(indptr (N+1,), indices (2E,))``, sorted per vertex."""
     src = np.concatenate([edges[:, 0], edges[:, 1]])
