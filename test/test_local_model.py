@@ -19,12 +19,38 @@ def test_at_the_simulated_pose_it_is_the_simulations_force():
     np.testing.assert_array_equal(m.render(1.0005, [0.0, 0.0, 0.108]), [0.0, 0.0, 0.5])
 
 
-def test_deeper_pushes_harder_with_the_hertz_tangent_and_it_never_pulls():
+def test_deeper_pushes_harder_along_the_power_law_and_it_never_pulls():
     m = model_at()
-    k = 1.5 * 0.5 / 0.002                                     # dF/dδ of F ∝ δ^1.5, N/m
+    k = 0.5 / 0.002                                           # F = K δ^p, p = 1: K in N/m
     np.testing.assert_allclose(m.render(1.0, [0.0, 0.0, 0.1079]), [0.0, 0.0, 0.5 + k * 1e-4])
+    m15 = LocalContactModel(depth_max=0.01, exponent=1.5)
+    m15.update(1.0, True, [0.0, 0.0, 1.0], 0.002, [0.0, 0.0, 0.5], [0.0, 0.0, 0.108])
+    np.testing.assert_allclose(m15.render(1.0, [0.0, 0.0, 0.1079])[2], 0.5 * (0.0021 / 0.002) ** 1.5)
     assert m.render(1.0, [0.0, 0.0, 0.2])[2] == 0.0            # withdrawn beyond the proxy depth: zero
-    assert m.render(1.0, [0.0, 0.0, 0.0])[2] <= 0.5 + k * 0.008 + 1e-12   # capped at depth_max
+    assert m.render(1.0, [0.0, 0.0, 0.0])[2] <= k * 0.01 + 1e-12   # capped at depth_max
+
+
+def test_out_of_contact_it_renders_the_touch_before_the_simulation_sees_it():
+    m = model_at()                                            # K measured: 250 N/m
+    m.update(1.001, False, [0.0, 0.0, 1.0], -0.003, [0.0, 0.0, 0.0], [0.0, 0.0, 0.113])   # 3 mm clear
+    assert np.all(m.render(1.0015, [0.0, 0.0, 0.112]) == 0.0)   # still 2 mm clear
+    f = m.render(1.0015, [0.0, 0.0, 0.113 - 0.0035])           # 0.5 mm in
+    np.testing.assert_allclose(f, [0.0, 0.0, 250.0 * 0.0005])
+
+
+def test_depth_grows_no_faster_than_the_proxy_may():
+    m = LocalContactModel(depth_max=0.01, v_max=0.5)
+    m.update(1.0, True, [0.0, 0.0, 1.0], 0.002, [0.0, 0.0, 0.5], [0.0, 0.0, 0.108])
+    jump = [0.0, 0.0, 0.108 - 0.005]                          # 5 mm deeper at once
+    np.testing.assert_allclose(m.render(1.0, jump)[2], 250.0 * (0.002 + 0.5 * 1e-3))   # one step: 0.5 mm
+    np.testing.assert_allclose(m.render(1.004, jump)[2], 250.0 * (0.002 + 0.5 * 5e-3))  # 2.5 mm after 4 ms
+    assert m.render(1.0, [0.0, 0.0, 0.2])[2] == 0.0           # withdrawal is immediate
+
+
+def test_a_non_finite_update_renders_zero():
+    m = model_at()
+    m.update(1.001, True, [0.0, 0.0, 1.0], 0.002, [np.nan, 0.0, 0.5], [0.0, 0.0, 0.108])
+    assert np.all(m.render(1.001, [0.0, 0.0, 0.108]) == 0.0)
 
 
 def test_a_stale_or_contactless_update_renders_no_push():

@@ -318,3 +318,54 @@ def test_the_stale_zero_arrives_within_the_timeout_in_every_freeze_of_sim_node(l
     op.stop()
     _stop_cleanly(p)
     _stop_cleanly(sim)
+
+
+def test_the_local_model_renders_the_force_for_every_pose_at_once_and_converges_to_the_simulation(launch, graph):
+    """With a local model arriving (the test plays sim_node's probe/local_model), every operator
+    pose gets its feedback at once, stamped with the pose's stamp, for that pose: the
+    simulation's force where the simulation computed it, the power law deeper, zero clear of
+    the plane; no feedback is sent on probe/wrench while the model arrives."""
+    from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+    from deform_sim_ros.ros.local_model import LOCAL_MODEL_FIELDS
+
+    p = launch("probe_node", params={"max_force_rate_n_per_s": 1.0e6, "max_force_n": 10.0})
+    rig = Rig(graph)
+    lm = graph.publisher("/probe/local_model", Float64MultiArray)
+    rig.connected(p)
+    wait_until(lambda: lm.get_subscription_count() > 0, 60, what="probe_node's local model subscription")
+
+    def model(depth, fz, z0):
+        m = Float64MultiArray()
+        m.layout.dim = [MultiArrayDimension(label=",".join(LOCAL_MODEL_FIELDS), size=14, stride=14)]
+        m.data = [0.0, 0.0, 1.0 if depth > 0 else 0.0, 0.0, 0.0, z0, 0.0, 0.0, fz, 0.0, 0.0, 1.0,
+                  depth, 0.5]
+        return m
+
+    # the simulation saw the probe at z = 0.108, 2 mm deep, 0.5 N: K = 250 N/m (p = 1)
+    cases = {0.108: 0.5, 0.1075: 0.5 + 250 * 0.0005, 0.111: 0.0, 0.1079: 0.5 + 250 * 0.0001}
+    seen = {}
+
+    def feed(i):
+        lm.publish(model(0.002, 0.5, 0.108))
+        rig.wrench_pub.publish(_wrench(0.0, 0.0, 99.0))        # ignored while the model arrives
+        return (0.0, 0.0, list(cases)[(i // 5) % len(cases)])
+    for _ in range(20):                                       # the model flows before any wrench
+        lm.publish(model(0.002, 0.5, 0.108))
+        time.sleep(0.005)
+    n0 = len(rig.fb)
+    rig.stream(2.0, pose_fn=feed)
+    time.sleep(0.2)
+    fb = graph.snapshot(rig.fb)[n0:]
+    stamps = {m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec: m for _, m in fb}
+    matched = [(rig.sent[s], m) for s, m in stamps.items() if s in rig.sent]
+    assert len(matched) >= 0.8 * len(rig.sent), (len(matched), len(rig.sent))   # one per pose
+    for (x, y, z), m in matched[50:]:
+        seen.setdefault(z, []).append(m.wrench.force.z)
+    for z, fz in cases.items():
+        got = np.array(seen[z])
+        assert np.allclose(got, fz, atol=1e-9), (z, fz, got[:5])
+    assert max(m.wrench.force.z for _, m in fb) < 1.0            # the 99 N wrench never went out
+    v = rig.diag_values()
+    assert v["feedback_source"] == "local_model" and int(v["rendered_feedback"]) > 0, v
+    _stop_cleanly(p)

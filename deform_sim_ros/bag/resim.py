@@ -6,6 +6,9 @@ simulated time of the step that produced it, t_k = t0 + k*dt, and publishes on
 t_k of the first step that used it. So: t0 = first wrench stamp - dt; each applied pose goes in
 before step k = round((stamp - t0)/dt); after every step the simulation's probe_force is the
 wrench of that step. With the same scene and integrator the sequence is reproduced exactly.
+When sim_node re-anchored its stamps to ROS time (it fell behind: honest time, nodes/sim_node.py),
+the grid jumps; its `/deformable/time_anchor` messages (step s has stamp t) give the step of every
+stamp after them, and are followed when the bag has them.
 
 Without `/deformable/probe_applied` the probe centre is taken from `/probe/pose` by sample and
 hold on the stamps (latest pose stamped at or before t_k); that is approximate and said so.
@@ -28,6 +31,7 @@ from .reader import BagReader
 WRENCH_TOPIC = "/probe/wrench"
 APPLIED_TOPIC = "/deformable/probe_applied"
 POSE_TOPIC = "/probe/pose"
+ANCHOR_TOPIC = "/deformable/time_anchor"
 DEFAULT_SCENE = "sphere"
 
 
@@ -79,6 +83,22 @@ def _series(reader, topic, count):
     return out
 
 
+def _anchors(reader):
+    """[(step s, stamp ns)] from sim_node's /deformable/time_anchor, sorted by stamp."""
+    from ..ros.cdr import decode_float64_array
+
+    out = []
+    for m in reader.messages(topics=[ANCHOR_TOPIC]):
+        try:
+            _labels, v = decode_float64_array(m.data)
+        except ValueError as exc:
+            raise ResimError(f"{ANCHOR_TOPIC}: {exc}") from None
+        if len(v) < 3:
+            raise ResimError(f"{ANCHOR_TOPIC}: {len(v)} values; allowed: step,sec,nanosec,skipped_steps")
+        out.append((int(v[0]), int(v[1]) * 1_000_000_000 + int(v[2])))
+    return sorted(set(out), key=lambda a: a[1])
+
+
 def resimulate(bag, scene=None, tolerance=1e-9) -> ResimResult:
     """Re-simulate `bag` (see module doc); `scene` defaults to the bag's custom_data 'scene'."""
     if not (tolerance >= 0 and math.isfinite(tolerance)):
@@ -103,10 +123,25 @@ def resimulate(bag, scene=None, tolerance=1e-9) -> ResimResult:
     wrenches = _series(reader, WRENCH_TOPIC, 6)
     if not wrenches:
         raise ResimError(f"{bag}: {WRENCH_TOPIC} has no messages")
-    t0 = wrenches[0][0] - dt_ns
+    anchors = _anchors(reader) if ANCHOR_TOPIC in topics else []
+
+    def node_step(stamp):
+        """sim_node's step count s of a stamp, as a float: t_s = t_a + (s − s_a)·dt after the
+        last anchor (s_a, t_a) at or before it (honest time: re-anchors skip stamp time, not
+        steps); without anchors s_a = 1 at the first wrench."""
+        if not anchors:
+            return 1.0 + (stamp - wrenches[0][0]) / dt_ns
+        s_a, t_a = anchors[0]
+        for a in anchors:
+            if a[1] <= stamp + dt_ns / 2:
+                s_a, t_a = a
+        return s_a + (stamp - t_a) / dt_ns
+
+    s_first = round(node_step(wrenches[0][0]))
 
     def step_of(stamp):
-        return int(round((stamp - t0) / dt_ns))
+        """Re-simulation step k of a stamp on the grid: the first wrench is step 1."""
+        return int(round(node_step(stamp))) - s_first + 1
 
     approximate = APPLIED_TOPIC not in topics
     applied = {}
@@ -118,7 +153,7 @@ def resimulate(bag, scene=None, tolerance=1e-9) -> ResimResult:
             raise ResimError(f"{bag}: neither {APPLIED_TOPIC} nor {POSE_TOPIC}: no probe to apply")
         poses = sorted(_series(reader, POSE_TOPIC, 3))
         for stamp, v in poses:
-            k = max(1, math.ceil((stamp - t0) / dt_ns - 1e-9))
+            k = max(1, math.ceil(node_step(stamp) - s_first + 1 - 1e-9))
             applied[k] = v  # first step whose time is at or after the stamp
 
     notes = []

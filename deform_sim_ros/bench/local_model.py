@@ -17,12 +17,12 @@ import argparse
 import numpy as np
 
 from ..core import Simulation, load_scene
-from ..ros.local_model import LocalContactModel
+from ..ros.local_model import DEFAULT_EXPONENT, LocalContactModel
 from ..ros.trajectories import Motion
 
 
 def run(scene="sphere_fem", kind="press", lag: int = 2, seconds: float = 2.0, depth: float = 0.005,
-        period: float = 1.0) -> dict:
+        period: float = 1.0, exponent: float = DEFAULT_EXPONENT) -> dict:
     """{'rms_local', 'rms_hold', 'peak'} (N) for one motion and one lag (steps)."""
     sc = load_scene(scene)
     sim = Simulation(sc)
@@ -39,7 +39,8 @@ def run(scene="sphere_fem", kind="press", lag: int = 2, seconds: float = 2.0, de
         active, nrm, d, f = sim.contact_info()
         hist.append((active, nrm, d, f))
         truth[k] = f
-    model = LocalContactModel(depth_max=sc.contact.max_depth or sc.contact.probe_radius)
+    model = LocalContactModel(depth_max=sc.contact.max_depth or sc.contact.probe_radius,
+                              v_max=sc.contact.max_speed, exponent=exponent)
     local = np.zeros((n, 3))
     hold = np.zeros((n, 3))
     for k in range(n):
@@ -58,13 +59,15 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scene", default="sphere_fem")
     ap.add_argument("--lags", default="1,2,5,10", help="transport + physics lag, steps (ms at 1 kHz)")
+    ap.add_argument("--exponents", default=str(DEFAULT_EXPONENT), help="power laws p to compare, comma-separated")
     a = ap.parse_args(argv)
-    print(f"{'motion':>7} {'lag ms':>6} {'peak N':>7} {'hold RMS/peak':>14} {'local RMS/peak':>15}")
+    print(f"{'motion':>7} {'lag ms':>6} {'p':>4} {'peak N':>7} {'hold RMS/peak':>14} {'local RMS/peak':>15}")
     for kind in ("press", "stroke"):
         for lag in (int(x) for x in a.lags.split(",")):
-            r = run(a.scene, kind, lag)
-            print(f"{kind:>7} {lag:>6} {r['peak']:>7.3f} {100 * r['rms_hold'] / r['peak']:>13.2f}% "
-                  f"{100 * r['rms_local'] / r['peak']:>14.2f}%", flush=True)
+            for p in (float(x) for x in a.exponents.split(",")):
+                r = run(a.scene, kind, lag, exponent=p)
+                print(f"{kind:>7} {lag:>6} {p:>4g} {r['peak']:>7.3f} {100 * r['rms_hold'] / r['peak']:>13.2f}% "
+                      f"{100 * r['rms_local'] / r['peak']:>14.2f}%", flush=True)
 
 
 if __name__ == "__main__":

@@ -15,7 +15,7 @@ import numpy as np
 from . import kernels as kn
 from .constraints import select_pins
 from .errors import SceneError, SimulationDiverged
-from .contact import C_ACTIVE, C_DEPTH, C_DVEL, C_LAST, C_LIST_N, C_MODE, C_NORMAL, C_SIZE, PATCH_EDGES, quadrature, vertex_normals_curvature
+from .contact import C_ACTIVE, C_DEPTH, C_DVEL, C_FOOT, C_LAST, C_LIST_N, C_MODE, C_NORMAL, C_SIZE, PATCH_EDGES, quadrature, vertex_normals_curvature
 from .grid import grid_faces, grid_positions, grid_springs
 from .icosphere import icosphere
 from .integrators import EXPLICIT, ImplicitEuler
@@ -503,17 +503,29 @@ class Simulation:
 
     def contact_info(self):
         """The probe contact after the last step, for a local model rendered at the device:
-        ``(active, normal (3,), proxy depth δ (m), force (3,) N)``. Closed bodies: n is the
-        proxy's contact normal and δ its depth; open bodies: n is the force's direction and δ
-        is 0 (no depth is defined against a cloth)."""
+        ``(active, normal (3,), signed depth δ (m), force (3,) N)``.
+
+        Closed bodies: n is the proxy's contact normal and δ > 0 its depth while in contact;
+        out of contact, near the body (the kernel tracks the nearest rest-surface point, the
+        foot s, while the tool is inside the body's box grown by its radius r), δ = r − (c − s)·n
+        ≤ 0 is minus the tool's clearance from the tangent plane at s, so that a device can
+        render the touch before the next update; far away, or before any step, n = 0 and δ = 0.
+        Open bodies: n is the force's direction and δ is 0 (no depth is defined against a cloth)."""
         c = self._state.contact
         f = self._state.probe.copy()
-        if not c[C_ACTIVE]:
+        if not self.closed:
+            if not c[C_ACTIVE]:
+                return False, np.zeros(3), 0.0, f
+            mag = float(np.linalg.norm(f))
+            return True, (f / mag if mag > 0 else np.zeros(3)), 0.0, f
+        n = c[C_NORMAL:C_NORMAL + 3].copy()
+        if c[C_ACTIVE]:
+            return True, n, float(c[C_DEPTH]), f
+        centre = self.probe_center
+        if centre is None or not float(n @ n) > 0.0:
             return False, np.zeros(3), 0.0, f
-        if self.closed:
-            return True, c[C_NORMAL:C_NORMAL + 3].copy(), float(c[C_DEPTH]), f
-        mag = float(np.linalg.norm(f))
-        return True, (f / mag if mag > 0 else np.zeros(3)), 0.0, f
+        gap = float((centre - c[C_FOOT:C_FOOT + 3]) @ n) - float(self._prm[kn.P_PR])
+        return False, n, min(-gap, 0.0), f
 
     def step(self, n: int = 1) -> None:
         """Advance ``n`` steps of ``dt`` (each of ``substeps`` substeps).

@@ -25,8 +25,15 @@ start-up rules, the workspace and rotation rules included (a refused value keeps
 lower max_force_n holds from the very next feedback. Frames, driver topics and the executor are
 read-only.
 
-Force path: on every /probe/wrench, f_d = sat(k·Rᵀ·f_w) rate-limited (deform_sim_ros.ros.feedback)
-is published, stamped with the wrench's stamp (the simulated time of the step). A watchdog at
+Force path, at transport speed (``local_model``, the default): sim_node publishes with every tick
+``probe/local_model`` (deform_sim_ros.ros.local_model: the contact's tangent plane, depth and
+force for the centre it applied); at every accepted operator pose the model is evaluated at the
+probe centre just mapped, F(x), and f_d = sat(k·Rᵀ·F(x)) rate-limited (deform_sim_ros.ros.feedback)
+is published at once, stamped with the operator pose's stamp: the force for the pose the device
+has now, one hop after it, at the device's rate whatever the physics rate; at x = x₀ it is the
+simulation's force. With ``local_model`` false, or while no local model arrives (a sim_node with
+``publish_local_model`` false), f_d is published on every /probe/wrench instead, stamped with the
+wrench's stamp (the simulated time of the step). A watchdog at
 ``watchdog_rate_hz`` publishes zero force while the input is stale: no operator pose for
 ``stale_timeout_s`` (the probe then holds where it is), no wrench for ``stale_timeout_s``, or
 the clutch is disengaged. Torque is always zero (3-DOF devices).
@@ -42,12 +49,14 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, Vector3, Wrench, WrenchStamped
 from rclpy.node import Node
+from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import SetBool
 
 from ..ros import cdr, qos
 from ..ros import params as P
 from ..ros.executor import EXECUTORS, main_exit
 from ..ros.feedback import ForceShaper
+from ..ros.local_model import LOCAL_MODEL_FIELDS, LocalContactModel
 from ..ros.pose_guard import PoseGuard
 from ..ros.rate import RateLoop
 from ..ros.teleop import TeleopMap, quat_from_rpy
@@ -88,6 +97,12 @@ SPEC = [
     P.Param("vector3_command_topic", "",
             "also publish the feedback force as geometry_msgs/Vector3 here (empty: off)",
             read_only="the driver publishers are created at start-up"),
+    P.Param("local_model", True, "render the force at every operator pose from sim_node's probe/local_model "
+            "(force at transport speed; false, or no local model received: feedback on every probe/wrench)"),
+    P.Param("local_model_exponent", 1.0, "power law F ∝ δ^p of the local model (ros/local_model.py)", "",
+            low=0.5, high=3.0),
+    P.Param("local_model_max_stiffness", 1.0e4, "bound of the local model's dF/dδ", "N/m",
+            low=0.0, high=1.0e7, low_open=True),
     P.Param("watchdog_rate_hz", 200.0, "rate of the staleness check", "Hz", low=1.0, high=2000.0),
     P.Param("diagnostics_rate_hz", 1.0, "rate of /diagnostics", "Hz", low=0.01, high=100.0),
     P.Param("executor", "events", "rclpy executor", choices=EXECUTORS,
@@ -126,10 +141,13 @@ class ProbeNode(Node):
         self._lock = threading.Lock()
         self._last_pose_rx: float | None = None
         self._last_wrench_rx: float | None = None
+        self._last_model_rx: float | None = None
+        self.model = LocalContactModel(k_max=p.local_model_max_stiffness, exponent=p.local_model_exponent,
+                                       stale_s=p.stale_timeout_s)
         self._last_feedback_tx = 0.0
         self._stale = True
         self.n = {"poses": 0, "published": 0, "clamped": 0, "wrenches": 0, "feedback": 0,
-                  "stale_events": 0, "bad_wrench": 0}
+                  "stale_events": 0, "bad_wrench": 0, "models": 0, "bad_model": 0, "rendered": 0}
         self._peak_feedback = 0.0
         self._pose_enc = cdr.pose_stamped_encoder(p.world_frame)
         self._fb_enc = cdr.wrench_stamped_encoder(p.device_frame)
@@ -145,6 +163,8 @@ class ProbeNode(Node):
         self.create_subscription(PoseStamped, "operator/pose", self._on_operator_pose,
                                  qos.HAPTIC_SUB, raw=True)
         self.create_subscription(WrenchStamped, "probe/wrench", self._on_wrench, qos.HAPTIC_SUB, raw=True)
+        self.create_subscription(Float64MultiArray, "probe/local_model", self._on_local_model,
+                                 qos.HAPTIC_SUB, raw=True)
         self.create_service(SetBool, "~/clutch", self._on_clutch)
         self._watchdog = RateLoop(p.watchdog_rate_hz, self._watchdog_tick, "probe_watchdog",
                                   on_error=self._loop_error)
@@ -160,6 +180,10 @@ class ProbeNode(Node):
                 self.map.set_mapping(p.scale, p.offset, rotation_of(p), p.workspace_min, p.workspace_max)
             if changed.keys() & set(SHAPING):
                 self.shaper.set_limits(p.force_scale, p.max_force_n, p.max_force_rate_n_per_s)
+            if changed.keys() & {"local_model_exponent", "local_model_max_stiffness", "stale_timeout_s"}:
+                self.model.exponent = p.local_model_exponent
+                self.model.k_max = p.local_model_max_stiffness
+                self.model.stale_s = p.stale_timeout_s
             if "max_speed_mps" in changed:
                 self.guard.max_speed = p.max_speed_mps
             if "reacquire_speed_mps" in changed:
@@ -213,6 +237,37 @@ class ProbeNode(Node):
         pw, qw = world
         self.pub_pose.publish(self._pose_enc.encode((sec, nsec), (*pw, *qw)))
         self.n["published"] += 1
+        with self._lock:
+            if self._rendering(now):            # force at transport speed: for this very pose
+                if self._stale_now(now):
+                    f = self.shaper.zero(now)
+                else:
+                    fw = self.model.render(now, pw)
+                    f = self.shaper.shape(self.map.force_to_device(fw), now)
+                    self.n["rendered"] += 1
+                self._send_feedback((sec, nsec), f, now)
+
+    def _rendering(self, now: float) -> bool:
+        """Feedback comes from the local model: asked for, and a local model is arriving."""
+        return (self.p.local_model and self._last_model_rx is not None
+                and now - self._last_model_rx <= self.p.stale_timeout_s)
+
+    def _on_local_model(self, buf: bytes):
+        now = time.monotonic()
+        try:
+            labels, v = cdr.decode_float64_array(buf)
+            if len(v) != len(LOCAL_MODEL_FIELDS):
+                raise ValueError(f"{len(v)} values; allowed: {len(LOCAL_MODEL_FIELDS)} "
+                                 f"({','.join(LOCAL_MODEL_FIELDS)})")
+        except ValueError as e:
+            self.n["bad_model"] += 1
+            self.get_logger().error(f"/probe/local_model: {e}", throttle_duration_sec=1.0)
+            return
+        self.n["models"] += 1
+        with self._lock:
+            # ages are measured by receive time, as the stale checks (the sender's clock may differ)
+            self.model.update(now, v[2] > 0.5, v[9:12], v[12], v[6:9], v[3:6], v_max=v[13])
+            self._last_model_rx = now
 
     # ------------------------------------------------------------- force path
     def _stale_now(self, now: float) -> bool:
@@ -233,7 +288,11 @@ class ProbeNode(Node):
             self._last_wrench_rx = now
             if not all(math.isfinite(c) for c in v[0:3]):
                 self.n["bad_wrench"] += 1
+                if self._rendering(now):            # the model renders a held zero until the next one
+                    self.model.update(now, False, (0.0, 0.0, 0.0), 0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
                 f = self.shaper.zero(now)
+            elif self._rendering(now):
+                return                          # the local model renders it at the next pose
             elif self._stale_now(now):
                 f = self.shaper.zero(now)
             else:
@@ -308,6 +367,9 @@ class ProbeNode(Node):
             "stale": self._stale, "stale_events": self.n["stale_events"],
             "clutch_engaged": self.map.engaged, "peak_feedback_n": round(self._peak_feedback, 4),
             "last_speed_mps": round(self.guard.last_speed, 4),
+            "feedback_source": "local_model" if self._rendering(time.monotonic()) else "wrench",
+            "local_models_received": self.n["models"], "bad_local_models": self.n["bad_model"],
+            "rendered_feedback": self.n["rendered"],
         }
         st.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
         arr = DiagnosticArray(status=[st])

@@ -10,8 +10,21 @@ applied at the next physics step. Publishes
 
 - ``probe/wrench`` (WrenchStamped, ``world_frame``) after every physics tick: the force the body
   exerts on the probe during the step, N; torque 0 (a spherical tool). Stamped with the simulated
-  time of that step, t_s = t0 + s·dt (s = 1, 2, ... counts steps since the node started stepping,
-  t0 = ROS time then): step s advances the body from t0 + (s−1)·dt to t0 + s·dt.
+  time of that step, t_s = t0 + (s + k_s)·dt (s = 1, 2, ... counts steps since the node started
+  stepping, t0 = ROS time then, k_s = 0 until the first re-anchor): step s advances the body from
+  t_{s−1} to t_s.
+- ``probe/local_model`` (std_msgs/Float64MultiArray, one dimension labelled with its fields) after
+  every tick with the wrench: the stamp, contact flag, applied centre, force, contact normal and
+  signed depth, and the proxy's speed limit (deform_sim_ros.ros.local_model.LOCAL_MODEL_FIELDS),
+  from which probe_node renders the force at every operator pose without waiting for the physics.
+- ``deformable/time_anchor`` (std_msgs/Float64MultiArray ``step,sec,nanosec,skipped_steps``,
+  reliable, transient local) at the first tick and at every re-anchor: step s has stamp
+  (sec, nanosec). Honest time: when the step about to run is due more than ``max_stamp_lag_ms``
+  behind ROS time (the physics cannot keep up, or the process was frozen), whole steps of stamp
+  time are skipped (k_s grows) so that stamps are ROS time again, the loop drops its backlog, and
+  one warning is logged per event; /diagnostics is WARN with ``real_time_factor`` and ``lag_ms``
+  (p99 of ROS time − stamp at publish). The body's own time stays continuous; re-simulation
+  follows the anchors.
 - ``deformable/probe_applied`` (PoseStamped, ``world_frame``) whenever the applied centre
   changes, stamped with t_s of the first step s that used it: the same stamp as that step's
   wrench. Re-simulating a bag applies each recorded centre just before the step with its stamp
@@ -32,7 +45,7 @@ the node refuses to start, naming physics_rate_hz); the mesh and diagnostics run
 their own; the executor only serves the subscription and the services.
 
 Parameters are live (``ros2 param set``): max_wrench_n, mesh_rate_hz (0 stops the mesh),
-diagnostics_rate_hz, spin_window_us and mesh_color_full_scale_m apply at once, validated with the
+diagnostics_rate_hz, spin_window_us, max_stamp_lag_ms and mesh_color_full_scale_m apply at once, validated with the
 start-up rules (a refused value keeps the old one); the others are read-only, each with its
 reason in its description.
 
@@ -54,6 +67,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
+from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker
 
@@ -63,6 +77,7 @@ from ..ros.executor import EXECUTORS, main_exit
 from ..ros.mesh_marker import MeshMarkerEncoder
 from ..ros.rate import RateLoop
 from ..ros.stats import Ring
+from ..ros.local_model import LOCAL_MODEL_FIELDS
 
 SPEC = [
     P.Param("scene", "sphere", "scene to simulate: a shipped name (config/<name>.yaml) or a path",
@@ -88,7 +103,16 @@ SPEC = [
             read_only="the physics thread's scheduling is set when it starts"),
     P.Param("executor", "events", "rclpy executor", choices=EXECUTORS,
             read_only="the executor is chosen at start-up"),
+    P.Param("max_stamp_lag_ms", 4.0, "honest time: when the next step is due more than this behind ROS "
+            "time, the stamps re-anchor to ROS time (the simulated time skipped is reported) instead of "
+            "drifting behind", "ms", low=0.5, high=1000.0),
+    P.Param("publish_local_model", True, "publish probe/local_model (the contact's local model, for "
+            "probe_node to render the force at the device's rate) after every tick",
+            read_only="subscribers are matched at start-up"),
 ]
+
+TIME_ANCHOR_FIELDS = ("step", "sec", "nanosec", "skipped_steps")
+REANCHOR_EVENT_GAP_S = 0.5     # re-anchors closer than this belong to one event (logged once)
 
 DIVERGED_ERROR_HOLD_S = 5.0   # /diagnostics stays ERROR this long after a divergence
 GIL_SWITCH_INTERVAL_S = 5e-4  # a waiting physics thread gets the GIL within ~0.5 ms (default 5 ms)
@@ -167,6 +191,12 @@ class SimNode(Node):
         self.n_mesh = 0
         self._diag_prev = None
         self._rt_warned = False
+        self.stamp_skip = 0                             # steps of stamp time skipped by re-anchors
+        self.n_reanchors = 0
+        self.n_reanchor_events = 0
+        self._t_last_reanchor = -math.inf
+        self._event_skipped = 0
+        self.stamp_lag = Ring(4096)                     # ROS time − stamp at each wrench publish, s
 
         self._wrench_enc = cdr.wrench_stamped_encoder(p.world_frame)
         self._applied_enc = cdr.pose_stamped_encoder(p.world_frame)
@@ -176,6 +206,13 @@ class SimNode(Node):
         self.pub_mesh = self.create_publisher(Marker, "deformable/mesh", qos.MESH)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", qos.DIAGNOSTICS)
         self.pub_clock = self.create_publisher(Clock, "/clock", qos.CLOCK) if p.publish_clock else None
+        self.pub_anchor = self.create_publisher(Float64MultiArray, "deformable/time_anchor", qos.APPLIED)
+        self._anchor_enc = cdr.Float64ArrayEncoder(",".join(TIME_ANCHOR_FIELDS), len(TIME_ANCHOR_FIELDS))
+        self.pub_local = None
+        if p.publish_local_model and self.sim.has_contact:
+            self.pub_local = self.create_publisher(Float64MultiArray, "probe/local_model", qos.HAPTIC_PUB)
+            self._local_enc = cdr.Float64ArrayEncoder(",".join(LOCAL_MODEL_FIELDS), len(LOCAL_MODEL_FIELDS))
+            self._vmax = float(self.sim.scene.contact.max_speed)
         self.create_subscription(PoseStamped, "probe/pose", self._on_probe_pose, qos.HAPTIC_SUB, raw=True)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.create_service(Trigger, "deformable/reset", self._on_reset)
@@ -233,9 +270,43 @@ class SimNode(Node):
         if self.context.ok():               # not the context going down under a loop at SIGINT
             self.get_logger().error(f"loop stopped: {type(e).__name__}: {e}")
 
+    def stamp_ns(self, s: int) -> int:
+        """t_s = t0 + (s + skipped)·dt in ns: step s's stamp, after the re-anchors so far."""
+        return self.t0_ns + round((s + self.stamp_skip) * self.dt_ns)
+
     def stamp_of(self, s: int) -> tuple[int, int]:
-        """(sec, nanosec) of t_s = t0 + s·dt."""
-        return cdr.split_stamp(self.t0_ns + round(s * self.dt_ns))
+        """(sec, nanosec) of :meth:`stamp_ns`."""
+        return cdr.split_stamp(self.stamp_ns(s))
+
+    def _publish_anchor(self, s: int, skipped: int):
+        sec, nsec = self.stamp_of(s)
+        self.pub_anchor.publish(self._anchor_enc.encode((float(s), float(sec), float(nsec), float(skipped))))
+
+    def _keep_time(self):
+        """Honest time: if the step about to run is due more than max_stamp_lag_ms behind ROS
+        time (the physics fell behind: a busy CPU, a freeze), skip whole steps of stamp time so
+        that its stamp is ROS time again, tell the loop to drop its backlog, and announce the new
+        step ↔ stamp pair on deformable/time_anchor (re-simulation follows it). One warning per
+        event (re-anchors closer than REANCHOR_EVENT_GAP_S belong to one)."""
+        s_next = self.step_index + self.n_sub
+        lag_ns = self.get_clock().now().nanoseconds - self.stamp_ns(s_next)
+        if lag_ns <= self.p.max_stamp_lag_ms * 1e6:
+            return
+        m = int(lag_ns // self.dt_ns)
+        self.stamp_skip += m
+        self.n_reanchors += 1
+        self._physics.reanchor()
+        self._publish_anchor(s_next, m)
+        now = time.monotonic()
+        if now - self._t_last_reanchor > REANCHOR_EVENT_GAP_S:
+            self.n_reanchor_events += 1
+            self._event_skipped = 0
+            self.get_logger().warning(
+                f"physics behind ROS time by {lag_ns * 1e-6:.1f} ms (> max_stamp_lag_ms "
+                f"{self.p.max_stamp_lag_ms:g}): stamps re-anchored to ROS time, {m * self.sim.dt * 1e3:.1f} ms of "
+                f"simulated time skipped; further re-anchors of this event are counted in /diagnostics")
+        self._event_skipped += m
+        self._t_last_reanchor = now
 
     # ------------------------------------------------------------- inputs
     def _on_probe_pose(self, buf: bytes):
@@ -265,6 +336,10 @@ class SimNode(Node):
     # ------------------------------------------------------------- physics (1 kHz thread)
     def _physics_tick(self, _k: int):
         sim = self.sim
+        if _k == 0:
+            self._publish_anchor(self.step_index + self.n_sub, 0)
+        else:
+            self._keep_time()
         if self._reset_req.is_set():
             sim.reset()
             self._applied = None
@@ -279,16 +354,23 @@ class SimNode(Node):
             self.pub_applied.publish(self._applied_enc.encode(self.stamp_of(self.step_index + 1),
                                                               (c[0], c[1], c[2], 0.0, 0.0, 0.0, 1.0)))
         t = time.perf_counter()
+        diverged = False
         try:
             sim.step(self.n_sub)
             fx, fy, fz = sim.probe_force
         except self._diverged_error as e:
             fx = fy = fz = 0.0
+            diverged = True
             self._diverged(e)
         self.step_time.append(time.perf_counter() - t)
         self.step_index += self.n_sub
-        stamp = self.stamp_of(self.step_index)
-        self.pub_wrench.publish(self._wrench_enc.encode(stamp, self._safe_force(fx, fy, fz)))
+        stamp_ns = self.stamp_ns(self.step_index)
+        stamp = cdr.split_stamp(stamp_ns)
+        force = self._safe_force(fx, fy, fz)
+        self.pub_wrench.publish(self._wrench_enc.encode(stamp, force))
+        if self.pub_local is not None and self._applied is not None:
+            self._publish_local(stamp, force, diverged)
+        self.stamp_lag.append((self.get_clock().now().nanoseconds - stamp_ns) * 1e-9)
         if self.pub_clock is not None:
             self.pub_clock.publish(cdr.encode_clock(stamp))
         if self._frame_req.is_set():
@@ -301,6 +383,16 @@ class SimNode(Node):
             self._state = sim.get_state()
             self.margin = sim.stability_margin()
             self._state_ready.set()
+
+    def _publish_local(self, stamp, force, diverged: bool):
+        """probe/local_model: the contact's local model after this tick (ros/local_model.py)."""
+        active, n, depth, _f = self.sim.contact_info()
+        if diverged:                            # its wrench is zero: a held zero, no plane
+            active, n, depth = False, (0.0, 0.0, 0.0), 0.0
+        c = self._applied
+        self.pub_local.publish(self._local_enc.encode((
+            float(stamp[0]), float(stamp[1]), 1.0 if active else 0.0, c[0], c[1], c[2],
+            force[0], force[1], force[2], float(n[0]), float(n[1]), float(n[2]), depth, self._vmax)))
 
     def _diverged(self, e):
         self.n_diverged += 1
@@ -358,12 +450,15 @@ class SimNode(Node):
         now = time.monotonic()
         ticks, steps, n_mesh = self._physics.ticks, self.step_index, self.n_mesh
         if self._diag_prev is None:
-            rate = mesh_rate = float("nan")
+            rate = mesh_rate = rtf = float("nan")
         else:
-            t_prev, ticks_prev, mesh_prev = self._diag_prev
+            t_prev, ticks_prev, mesh_prev, steps_prev = self._diag_prev
             rate = (ticks - ticks_prev) / (now - t_prev)          # ticks/s
             mesh_rate = (n_mesh - mesh_prev) / (now - t_prev)
-        self._diag_prev = (now, ticks, n_mesh)
+            rtf = (steps - steps_prev) * self.sim.dt / (now - t_prev)   # simulated s per wall s
+        self._diag_prev = (now, ticks, n_mesh, steps)
+        lag_ms = self.stamp_lag.percentile([50, 99]) * 1e3
+        behind = now - self._t_last_reanchor < max(2.0 / self.p.diagnostics_rate_hz, REANCHOR_EVENT_GAP_S)
         lp = self._physics
         per = lp.periods.percentile([50, 99]) * 1e3
         st_ms = self.step_time.percentile([50, 99]) * 1e3
@@ -376,8 +471,11 @@ class SimNode(Node):
             st.level, st.message = DiagnosticStatus.ERROR, f"physics loop stopped: {lp.error}"
         elif self.margin <= 0.0:
             st.level, st.message = DiagnosticStatus.WARN, f"stability margin {self.margin:.3f} ≤ 0"
-        elif math.isfinite(rate) and rate < 0.95 * target:
-            st.level, st.message = DiagnosticStatus.WARN, f"physics at {rate:.0f} Hz < {target:.0f} Hz"
+        elif behind or (math.isfinite(rate) and rate < 0.95 * target):
+            st.level = DiagnosticStatus.WARN
+            st.message = (f"physics behind real time: real_time_factor {rtf:.2f}, lag p99 {lag_ms[1]:.1f} ms, "
+                          f"{self.n_reanchors} re-anchors ({self.stamp_skip * self.sim.dt:.3f} s of simulated "
+                          f"time skipped in all)")
         else:
             st.level, st.message = DiagnosticStatus.OK, f"physics at {rate:.0f} Hz"
         values = {
@@ -388,6 +486,9 @@ class SimNode(Node):
             "period_max_ms": f"{lp.periods.max() * 1e3:.4f}",
             "lateness_p99_ms": f"{lp.lateness.percentile(99) * 1e3:.4f}",
             "skipped_ticks": lp.skipped, "ticks": ticks, "steps": steps,
+            "real_time_factor": f"{rtf:.4f}", "lag_ms": f"{lag_ms[1]:.3f}", "lag_p50_ms": f"{lag_ms[0]:.3f}",
+            "lag_max_ms": f"{self.stamp_lag.max() * 1e3:.3f}", "reanchors": self.n_reanchors,
+            "reanchor_events": self.n_reanchor_events, "skipped_steps": self.stamp_skip,
             "sim_time_s": f"{self.sim.time:.6f}", "t0_ns": self.t0_ns,
             "energy_j": f"{energy:.6g}", "stability_margin": f"{self.margin:.6f}",
             "probe_force_n": f"{math.sqrt(sum(c * c for c in self.last_force)):.6f}",

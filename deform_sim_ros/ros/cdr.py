@@ -248,3 +248,62 @@ def decode_stamped_vector(buf: bytes, n_float64: int) -> tuple[int, int, str, tu
     except struct.error as e:
         raise ValueError(f"CDR buffer too short for {n_float64} float64 values: {e}") from None
     return sec, nanosec, frame_id, values
+
+
+class Float64ArrayEncoder:
+    """Fast encoder of ``std_msgs/Float64MultiArray`` with one labelled dimension of ``n`` values.
+
+    Layout: ``layout.dim`` = [MultiArrayDimension(label, size=n, stride=n)], ``data_offset`` = 0,
+    ``data`` = the n doubles. The label names the fields (``ros2 topic echo`` shows it), so the
+    message describes itself without a custom interface package.
+    """
+
+    def __init__(self, label: str, n: int) -> None:
+        w = CdrWriter()
+        w.uint32(1)                 # dim: one MultiArrayDimension
+        w.string(label)
+        w.uint32(n)                 # size
+        w.uint32(n)                 # stride
+        w.uint32(0)                 # data_offset
+        w.uint32(n)                 # data: n float64
+        w._align(8)
+        self._prefix = w.getvalue()
+        self.padding = w.padding
+        self._n = n
+        self._struct = struct.Struct(f"<{n}d")
+
+    def encode(self, values) -> bytes:
+        return self._prefix + self._struct.pack(*values)
+
+
+def decode_float64_array(buf: bytes) -> tuple[list[str], tuple[float, ...]]:
+    """(dimension labels, data) of a serialized ``std_msgs/Float64MultiArray``; ValueError if the
+    buffer is not little-endian CDR of that type."""
+    if len(buf) < 16 or buf[0] != 0 or buf[1] != 1:
+        raise ValueError(f"CDR buffer: got encapsulation {bytes(buf[:4])!r}; allowed: little-endian CDR (00 01)")
+    try:
+        off = 4
+        (ndim,) = struct.unpack_from("<I", buf, off)
+        off += 4
+        if ndim > 16:
+            raise ValueError(f"Float64MultiArray: {ndim} dimensions; allowed: at most 16")
+        labels = []
+        for _ in range(ndim):
+            off += (-(off - 4)) % 4
+            (slen,) = struct.unpack_from("<I", buf, off)
+            if slen == 0 or off + 4 + slen > len(buf):
+                raise ValueError(f"Float64MultiArray: label length {slen} does not fit {len(buf)} bytes")
+            labels.append(bytes(buf[off + 4:off + 3 + slen]).decode("utf-8"))
+            off += 4 + slen
+            off += (-(off - 4)) % 4
+            off += 8                                    # size, stride
+        off += (-(off - 4)) % 4
+        _data_offset, n = struct.unpack_from("<II", buf, off)
+        off += 8
+        off += (-(off - 4)) % 8
+        if off + 8 * n > len(buf):
+            raise ValueError(f"Float64MultiArray: {n} values do not fit {len(buf)} bytes")
+        data = struct.unpack_from(f"<{n}d", buf, off)
+    except struct.error as e:
+        raise ValueError(f"CDR buffer too short for a Float64MultiArray: {e}") from None
+    return labels, data

@@ -4,20 +4,35 @@ The simulation's force reaches the hand a physics step and two network hops afte
 that caused it, and only as often as the physics steps. A haptic device wants a force for the
 pose it has *now*. The answer of the haptics literature is an intermediate representation
 (Adachi et al. 1995; Mark et al. 1996) or a multirate local linearisation (Çavuşoğlu & Tendick
-2000): the simulation sends, with every force, a local model of the contact, and the device side
+2000): the simulation sends, with every step, a local model of the contact, and the device side
 evaluates that model at every new pose, the simulation's force being the truth it converges to.
 
-Ours is the plane–spring of the proxy contact (core/contact.py). Each update carries the force
-F₀ (N) the body exerted for the device centre x₀ (m, world), the contact normal n and the
-proxy's depth δ₀ (m). Between updates, for a device at x,
+Ours is a power-law contact against the tangent plane of the proxy (core/contact.py). Each update
+carries the force F₀ (N) the body exerted for the tool centre x₀ (m, world), the contact normal n
+and the signed depth δ₀ (m; > 0 the proxy's depth in contact, ≤ 0 minus the tool's clearance from
+the tangent plane at the nearest surface point; ``Simulation.contact_info``). For a tool at x,
 
-    Δδ = (x₀ − x)·n,      F(x) = F₀ + k(δ₀) · clamp(Δδ, −δ₀, δ_max − δ₀) · n,
-    k(δ) = dF/dδ = β |F₀| / δ,   β = 1.5 (the contact's F ∝ δ^1.5, Hertz) ,
+    δ(x) = δ₀ + min((x₀ − x)·n, v_max·(a + h)),       a = age of the update (s), h = 1 ms,
+    F(x) = 0                                           if δ(x) ≤ 0,
+    F(x) = F₀ + [K δ(x)^p − K max(δ₀, 0)^p] n          otherwise, normal part ≥ 0, |F| ≤ f_max,
 
-with the normal component kept ≥ 0 (the body only pushes), k bounded by ``k_max`` (N/m) and the
-force by ``f_max``. Without contact, or with a cloth (δ = 0: no depth), it holds F₀ (zero-order
-hold). An update older than ``stale_s`` renders zero. At x = x₀ the model returns exactly the
-simulation's force.
+with K (N/m^p) measured on the last update in contact, K = (F₀·n)/δ₀^p (a new K needs
+δ₀ ≥ ``depth_floor``), and the change
+of the normal force bounded by ``k_max``·|δ(x) − δ₀| (N). The depth may grow no faster than the
+proxy's own speed limit v_max (m/s; the simulation re-acquires a jump at bounded speed, so must
+its model), withdrawal is immediate (as the proxy's). At x = x₀ the model returns exactly the
+simulation's force; out of contact it renders the touch before the simulation has seen it, once a
+K is known (before the first contact K = 0: the first touch is felt one update late).
+
+Without a plane (n = 0: far from the body, or a cloth, whose δ is 0), it holds F₀ (zero-order
+hold). An update older than ``stale_s`` renders zero.
+
+The exponent p: a half-space pressed by a sphere has p = 3/2 (Hertz; Johnson 1985 §4.2), but
+the bodies here are 10 cm spheres pressed 2–8 mm by a 1 cm tool, whose force grows nearly
+linearly with depth. ``python -m deform_sim_ros.bench.local_model --exponents 1,1.2,1.5`` renders
+sphere_fem's press and stroke 2–10 ms late: p = 1 gives the least error at every lag (2 ms:
+0.95 % / 1.24 % of the peak for press / stroke, against 1.13 % / 1.65 % holding the last force;
+p = 1.5: 1.23 % / 1.30 %, and worse than holding at 5–10 ms), so p = 1 is the default.
 """
 from __future__ import annotations
 
@@ -25,58 +40,89 @@ import math
 
 import numpy as np
 
-HERTZ_EXPONENT = 1.5
+DEFAULT_EXPONENT = 1.0
+
+#: Fields of ``probe/local_model`` (std_msgs/Float64MultiArray, one dimension labelled with them),
+#: published by sim_node after every tick with the wrench of that tick: the stamp of that wrench
+#: (sec, nanosec), the contact flag (1/0), the tool centre x₀ that was applied (m, world), the
+#: force F₀ (N, world, as on probe/wrench), the normal n, the signed depth δ₀ (m) and the proxy's
+#: speed limit v_max (m/s).
+LOCAL_MODEL_FIELDS = ("sec", "nanosec", "active", "x", "y", "z", "fx", "fy", "fz", "nx", "ny", "nz",
+                      "depth", "max_speed")
+LEAD_S = 1e-3          # h: one step of depth growth allowed even for a fresh update
 
 
 class LocalContactModel:
-    """Plane–spring local model of the probe contact (see the module docstring)."""
+    """Power-law-against-the-tangent-plane local model of the probe contact (module docstring)."""
 
     def __init__(self, k_max: float = 1.0e4, f_max: float = 50.0, depth_max: float = math.inf,
-                 stale_s: float = 0.1, exponent: float = HERTZ_EXPONENT, depth_floor: float = 1e-4):
-        for name, v in (("k_max", k_max), ("f_max", f_max), ("stale_s", stale_s), ("exponent", exponent)):
+                 stale_s: float = 0.1, exponent: float = DEFAULT_EXPONENT, depth_floor: float = 2e-4,
+                 v_max: float = math.inf):
+        for name, v in (("k_max", k_max), ("f_max", f_max), ("stale_s", stale_s), ("exponent", exponent),
+                        ("depth_max", depth_max), ("v_max", v_max)):
             if not (v > 0):
                 raise ValueError(f"{name}: got {v!r}; allowed: a number > 0")
         self.k_max, self.f_max, self.depth_max = float(k_max), float(f_max), float(depth_max)
         self.stale_s, self.exponent, self.depth_floor = float(stale_s), float(exponent), float(depth_floor)
+        self.v_max = float(v_max)
         self.t = -math.inf
         self.active = False
         self.f0 = np.zeros(3)
         self.x0 = np.zeros(3)
         self.n = np.zeros(3)
         self.depth = 0.0
-        self.k = 0.0
+        self.stiffness = 0.0        # K, N/m^p: kept across updates out of contact
+        self.updates = 0
 
-    def update(self, t: float, active: bool, normal, depth: float, force, device) -> None:
-        """The simulation's result at time ``t`` (s): contact flag, normal (3,), proxy depth (m),
-        force (3,) N, for the device centre ``device`` (3,) m."""
+    def update(self, t: float, active: bool, normal, depth: float, force, device,
+               v_max: float | None = None) -> None:
+        """The simulation's result at time ``t`` (s): contact flag, normal (3,), signed depth δ₀
+        (m), force (3,) N, for the tool centre ``device`` (3,) m; ``v_max`` the proxy's speed
+        limit (m/s) if it changed."""
+        f0 = np.asarray(force, dtype=float)
+        x0 = np.asarray(device, dtype=float)
+        n = np.asarray(normal, dtype=float)
+        if not (np.all(np.isfinite(f0)) and np.all(np.isfinite(x0)) and np.all(np.isfinite(n))
+                and math.isfinite(depth) and math.isfinite(t)):
+            self.t, self.active, self.f0, self.n = float(t) if math.isfinite(t) else -math.inf, False, np.zeros(3), np.zeros(3)
+            return                                      # renders zero (f0 = 0, no plane)
         self.t = float(t)
         self.active = bool(active)
-        self.f0 = np.asarray(force, dtype=float).copy()
-        self.x0 = np.asarray(device, dtype=float).copy()
-        n = np.asarray(normal, dtype=float)
+        self.f0 = f0.copy()
+        self.x0 = x0.copy()
         nn = float(np.linalg.norm(n))
         self.n = n / nn if nn > 0 else np.zeros(3)
-        self.depth = max(float(depth), 0.0)
+        self.depth = min(float(depth), self.depth_max)
+        if v_max is not None and v_max > 0:
+            self.v_max = float(v_max)
         fn = float(self.f0 @ self.n)
-        if self.active and self.depth > 0 and fn > 0:
-            self.k = min(self.exponent * fn / max(self.depth, self.depth_floor), self.k_max)
-        else:
-            self.k = 0.0
+        if self.active and self.depth >= self.depth_floor and fn > 0:
+            self.stiffness = fn / self.depth ** self.exponent
+        self.updates += 1
 
     def render(self, t: float, x) -> np.ndarray:
-        """The force (3,) N for a device centre ``x`` (m) at time ``t`` (s)."""
-        if t - self.t > self.stale_s or not np.all(np.isfinite(self.f0)):
+        """The force (3,) N for a tool centre ``x`` (m) at time ``t`` (s)."""
+        age = t - self.t
+        if age > self.stale_s or not np.all(np.isfinite(self.f0)):
             return np.zeros(3)
-        if not self.active:
-            return self.f0.copy()
-        f = self.f0.copy()
-        if self.k > 0.0:
-            dd = float((self.x0 - np.asarray(x, dtype=float)) @ self.n)
-            dd = min(max(dd, -self.depth), self.depth_max - self.depth)
-            f += self.k * dd * self.n
-            fn = float(f @ self.n)
-            if fn < 0.0:
-                f -= fn * self.n
+        if not float(self.n @ self.n) > 0.0:            # no plane: zero-order hold
+            return self._limit(self.f0.copy())
+        dd = float((self.x0 - np.asarray(x, dtype=float)) @ self.n)
+        dd = min(dd, self.v_max * (max(age, 0.0) + LEAD_S))
+        d = min(self.depth + dd, self.depth_max)
+        if d <= 0.0:
+            return np.zeros(3)
+        p = self.exponent
+        dfn = self.stiffness * (d ** p - max(self.depth, 0.0) ** p)
+        bound = self.k_max * abs(d - self.depth)
+        dfn = min(max(dfn, -bound), bound)
+        f = self.f0 + dfn * self.n
+        fn = float(f @ self.n)
+        if fn < 0.0:
+            f -= fn * self.n
+        return self._limit(f)
+
+    def _limit(self, f: np.ndarray) -> np.ndarray:
         mag = float(np.linalg.norm(f))
         if mag > self.f_max:
             f *= self.f_max / mag

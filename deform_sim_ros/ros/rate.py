@@ -18,7 +18,9 @@ If the request is refused the loop runs at normal priority and :attr:`RateLoop.r
 When the callback overruns, the next ticks run back to back until the schedule is met again
 (catch-up, no tick lost). If the loop falls more than ``max_lag_s`` behind (a stall: the machine
 was suspended, a debugger stopped it), it re-anchors the schedule at "now" and counts the ticks it
-gave up in :attr:`RateLoop.skipped`.
+gave up in :attr:`RateLoop.skipped`. The callback may also ask for that itself
+(:meth:`RateLoop.reanchor`: the next tick is due one period after the current one ends, the
+backlog is dropped), as sim_node does when its stamps would fall behind ROS time.
 """
 from __future__ import annotations
 
@@ -63,6 +65,7 @@ class RateLoop:
         self._max_lag_arg = float(max_lag_s)
         self.max_lag_s = max(self._max_lag_arg, 2 * self.period)
         self._new_period: float | None = None
+        self._reanchor = False
         self.on_error = on_error
         self.realtime_priority = int(realtime_priority)
         self.realtime: str = "off"          # "off", "SCHED_FIFO <prio>", or why it was refused
@@ -87,6 +90,12 @@ class RateLoop:
             raise ValueError(f"rate_hz: got {rate_hz!r}; allowed: > 0 Hz")
         self._new_period = 1.0 / rate_hz
         self._wake.set()
+
+    def reanchor(self) -> None:
+        """From the loop's own callback: drop the backlog; the next tick is due one period after
+        this one ends (ticks given up are not counted in :attr:`skipped`: the caller accounts
+        for them)."""
+        self._reanchor = True
 
     def stop(self, timeout: float | None = 2.0) -> None:
         """Ask the loop to end after the current tick and wait for it (s)."""
@@ -163,7 +172,11 @@ class RateLoop:
                 if self.on_error is not None:
                     self.on_error(e)
                 break
-            self.work.append(time.perf_counter() - t)
+            t_end = time.perf_counter()
+            self.work.append(t_end - t)
             k += 1
             n_sched += 1
             self.ticks = k
+            if self._reanchor:
+                self._reanchor = False
+                start = t_end + period - n_sched * period
