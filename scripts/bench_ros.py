@@ -17,13 +17,31 @@ B. End-to-end latency from an /operator/pose message to the /operator/force_feed
    release); probe_node's rate limit and speed guard are opened up so that they do not filter
    the square wave. One row per executor kind.
 
+C. Force at transport speed (issue 9's goals), in one run with the demo's load (sim_node on
+   ``--transport-scene``, default sphere_fem, mesh at 30 Hz, and a recorder on the default topics):
+   this process sends, at 1 kHz, the same poses to probe_node (/operator/pose: a press, then a
+   stroke, 5 mm deep, 1 s cycles; identity mapping) and to a bare rclpy echo node in its own
+   process (same QoS, same executor, same transport as probe_node's, same decode/encode/publish:
+   the floor of any round trip).
+   Latency of a pose = arrival here of the message stamped with its stamp − its send time:
+   ``latency_p50_ms``/``latency_p99_ms`` for /operator/force_feedback, ``echo_p50_ms``/
+   ``echo_p99_ms`` for the echo. ``force_rms_error_rel``: for every pose the simulation applied,
+   the feedback rendered for it vs the simulation's force for it (its /probe/pose centre →
+   /deformable/probe_applied → the /probe/wrench of that step), RMS over the press and the stroke
+   / peak |F|. Then the same with a level-5 sphere (10,242 vertices; its physics is slower than
+   1 kHz here): the feedback rate at the device vs the physics' real-time factor.
+   ``--json FILE`` writes table C's figures.
+
 Every process runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and one ROS_DOMAIN_ID (the
 caller's, else 100–149 by pid). Numbers depend on the load of the machine: run it on a quiet one.
 """
 from __future__ import annotations
 
 import argparse
+import json
+import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -247,6 +265,187 @@ def bench_latency(b: Bench, env, log_dir, seconds, executor, spin_us, rt=0):
         _stop(sim)
 
 
+def echo_node_main():
+    """A bare rclpy echo: PoseStamped in (best effort, depth 1, raw), WrenchStamped out with the
+    same stamp (reliable, the haptic QoS), the events executor: what any round trip costs."""
+    import rclpy
+    from geometry_msgs.msg import PoseStamped, WrenchStamped
+
+    from deform_sim_ros.ros import cdr, qos
+    from deform_sim_ros.ros.executor import make_executor, spin
+
+    rclpy.init()
+    node = rclpy.create_node("bench_echo")
+    enc = cdr.wrench_stamped_encoder("device")
+    pub = node.create_publisher(WrenchStamped, "/bench/echo_out", qos.HAPTIC_PUB)
+
+    def on_pose(buf):
+        sec, nsec, _fid, v = cdr.decode_stamped_vector(buf, 7)
+        pub.publish(enc.encode((sec, nsec), (v[0], v[1], v[2], 0.0, 0.0, 0.0)))
+    node.create_subscription(PoseStamped, "/bench/echo_in", on_pose, qos.HAPTIC_SUB, raw=True)
+    ex = make_executor("events")
+    ex.add_node(node)
+    print("echo ready", flush=True)
+    try:
+        spin(ex)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        rclpy.try_shutdown()
+
+
+class TransportTap:
+    """Subscriptions of table C, kept apart from Bench's: stamps and values of every message."""
+
+    def __init__(self, b):
+        from geometry_msgs.msg import PoseStamped, WrenchStamped
+        from rclpy.qos import QoSProfile
+
+        from deform_sim_ros.ros import qos
+
+        self.b = b
+        self.fb, self.echo, self.probe, self.applied, self.wrench = {}, {}, {}, {}, {}
+        rel = QoSProfile(depth=1000)
+        n = b.node
+        self.echo_pub = n.create_publisher(PoseStamped, "/bench/echo_in", qos.HAPTIC_PUB)
+        self.subs = [
+            n.create_subscription(WrenchStamped, "/operator/force_feedback", lambda m: self._rx(self.fb, m, 6), rel, raw=True),
+            n.create_subscription(WrenchStamped, "/bench/echo_out", lambda m: self._rx(self.echo, m, 6), rel, raw=True),
+            n.create_subscription(PoseStamped, "/probe/pose", lambda m: self._rx(self.probe, m, 7), rel, raw=True),
+            n.create_subscription(PoseStamped, "/deformable/probe_applied", lambda m: self._rx(self.applied, m, 7),
+                                  qos.APPLIED, raw=True),
+            n.create_subscription(WrenchStamped, "/probe/wrench", lambda m: self._rx(self.wrench, m, 6), rel, raw=True),
+        ]
+
+    def _rx(self, d, buf, n_float64):
+        t = time.perf_counter()
+        sec, nsec, _fid, v = self.b.cdr.decode_stamped_vector(buf, n_float64)
+        with self.b.lock:
+            d.setdefault(sec * 1_000_000_000 + nsec, (t, v[:3]))
+
+    def clear(self):
+        with self.b.lock:
+            for d in (self.fb, self.echo, self.probe, self.wrench):
+                d.clear()
+
+    def close(self):
+        for s_ in self.subs:
+            self.b.node.destroy_subscription(s_)
+        self.b.node.destroy_publisher(self.echo_pub)
+
+
+def _level5_scene(log_dir) -> Path:
+    """config/sphere.yaml at level 5 (10,242 vertices), written next to the logs."""
+    text = (REPO / "config" / "sphere.yaml").read_text()
+    text, n = re.subn(r"(level:\s*)4", r"\g<1>5", text, count=1)
+    if n != 1:
+        raise RuntimeError("config/sphere.yaml: no 'level: 4' to raise to 5")
+    p = log_dir / "sphere_l5.yaml"
+    p.write_text(text)
+    return p
+
+
+def bench_transport(b: Bench, env, log_dir, seconds, scene, record=True):
+    """Table C (module docstring) for one scene: dict of its figures."""
+    from deform_sim_ros.core import load_scene
+    from deform_sim_ros.ros import cdr
+    from deform_sim_ros.ros.rate import RateLoop
+    from deform_sim_ros.ros.trajectories import Motion
+
+    sc = load_scene(str(scene))
+    bd = sc.body
+    motions = [Motion(kind=k, center=tuple(bd.center), radius=bd.radius, probe_radius=sc.contact.probe_radius,
+                      depth=0.005, period=1.0, stroke_angle=0.3) for k in ("press", "stroke")]
+    procs = [_start("sim_node", {"scene": scene, "mesh_rate_hz": 30.0}, env, log_dir),
+             _start("probe_node", {}, env, log_dir)]
+    from deform_sim_ros.nodes.probe_node import avoid_shared_memory_stalls
+    echo_env = dict(env)
+    avoid_shared_memory_stalls(echo_env)                    # the echo's transport is probe_node's
+    echo = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), "--echo-node"], env=echo_env,
+                            stdout=open(log_dir / "echo.log", "w"), stderr=subprocess.STDOUT, start_new_session=True)
+    procs.append(echo)
+    if record:
+        procs.append(_start("recorder", {"output": str(log_dir / f"bag_{Path(str(scene)).stem}_{time.time_ns()}")},
+                            env, log_dir))
+    tap = TransportTap(b)
+    enc = cdr.pose_stamped_encoder("device")
+    phase = {"motion": motions[0], "t0": 0.0}
+    sent = {}
+
+    def tick(k):
+        m, t0 = phase["motion"], phase["t0"]
+        x, y, z = m.world(time.perf_counter() - t0)
+        ns = time.time_ns()
+        st = (ns // 1_000_000_000, ns % 1_000_000_000)
+        buf = enc.encode(st, (x, y, z, 0.0, 0.0, 0.0, 1.0))
+        t = time.perf_counter()
+        b.op_pub.publish(buf)
+        tap.echo_pub.publish(buf)
+        sent[ns] = t
+
+    try:
+        b.wait(lambda: b.op_pub.get_subscription_count() > 0 and tap.echo_pub.get_subscription_count() > 0
+               and b.node.count_publishers("/operator/force_feedback") and b.node.count_publishers("/probe/local_model")
+               and b.node.count_publishers("/bench/echo_out"), 120, "sim_node, probe_node, echo")
+        phase["t0"] = time.perf_counter()
+        loop = RateLoop(1000.0, tick, "bench_operator").start()
+        b.wait(lambda: len(tap.fb) > 200 and len(tap.echo) > 200, 60, "feedback and echo")
+        time.sleep(0.5)
+        loop.stop()
+        tap.clear()
+        sent.clear()
+        cpu0 = {p.pid: _cpu_s(p.pid) for p in procs}
+        t_start = time.monotonic()
+        for m in motions:                                   # each from its start: 2 cycles
+            phase["motion"], phase["t0"] = m, time.perf_counter()
+            loop = RateLoop(1000.0, tick, "bench_operator").start()
+            time.sleep(seconds / len(motions))
+            loop.stop()
+        el = time.monotonic() - t_start
+        cpu = {p.pid: (_cpu_s(p.pid) - cpu0[p.pid]) / el * 100 for p in procs}
+        time.sleep(0.5)
+        diag = b.diag[-1] if b.diag else {}
+        with b.lock:
+            fb, ec, probe, applied, wrench = (dict(tap.fb), dict(tap.echo), dict(tap.probe),
+                                              dict(tap.applied), dict(tap.wrench))
+        lat = np.array([fb[s][0] - sent[s] for s in sent if s in fb]) * 1e3
+        elat = np.array([ec[s][0] - sent[s] for s in sent if s in ec]) * 1e3
+        # the step that applied a pose: the first application of its centre stamped at or after
+        # the pose's stamp (a centre can recur: holds, the stroke starting where the press did)
+        by_centre = {}
+        for st_, (_t, v) in sorted(applied.items()):
+            by_centre.setdefault(tuple(v), []).append(st_)
+        pairs = []
+        for s, (_t, f) in fb.items():
+            c = probe.get(s)
+            steps = by_centre.get(tuple(c[1]), []) if c is not None else []
+            j = np.searchsorted(steps, s - 1_000_000)
+            if j < len(steps) and steps[j] - s < 50_000_000 and steps[j] in wrench:
+                pairs.append((f, wrench[steps[j]][1], s))
+        pairs.sort(key=lambda p: p[2])
+        rendered = np.array([p[0] for p in pairs])
+        truth = np.array([p[1] for p in pairs])
+        np.savez(log_dir / f"transport_{Path(str(scene)).stem}.npz", rendered=rendered, truth=truth,
+                 stamp=np.array([p[2] for p in pairs]), lat=lat, echo=elat)
+        peak = float(np.max(np.linalg.norm(truth, axis=1))) if len(truth) else float("nan")
+        rms = float(np.sqrt(np.mean(np.sum((rendered - truth) ** 2, axis=1)))) if len(truth) else float("nan")
+        fb_times = np.sort([t for t, _ in fb.values()])
+        w_times = np.sort([t for t, _ in wrench.values()])
+        return {"scene": Path(str(scene)).stem, "transport": echo_env.get("FASTDDS_BUILTIN_TRANSPORTS", "DEFAULT"),
+                "poses": len(sent), "feedback": len(lat), "echoes": len(elat),
+                "latency_p50_ms": float(np.percentile(lat, 50)), "latency_p99_ms": float(np.percentile(lat, 99)),
+                "echo_p50_ms": float(np.percentile(elat, 50)), "echo_p99_ms": float(np.percentile(elat, 99)),
+                "force_rms_error_rel": rms / peak, "force_peak_n": peak, "pairs": len(pairs),
+                "feedback_rate_hz": len(fb_times) / el, "wrench_rate_hz": len(w_times) / el,
+                "real_time_factor": float(diag.get("real_time_factor", "nan")),
+                "lag_ms": float(diag.get("lag_ms", "nan")), "reanchors": int(diag.get("reanchors", 0)),
+                "cpu_sim": cpu[procs[0].pid], "cpu_probe": cpu[procs[1].pid], "cpu_echo": cpu[echo.pid]}
+    finally:
+        tap.close()
+        for p in reversed(procs):
+            _stop(p)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=10.0)
@@ -258,7 +457,14 @@ def main(argv=None):
     ap.add_argument("--scenes", default="sphere,sphere_fem", help="scenes for table A (comma-separated)")
     ap.add_argument("--skip-rate", action="store_true")
     ap.add_argument("--skip-latency", action="store_true")
+    ap.add_argument("--skip-transport", action="store_true")
+    ap.add_argument("--transport-scene", default="sphere_fem", help="scene for table C")
+    ap.add_argument("--no-level5", action="store_true", help="table C without the level-5 sphere")
+    ap.add_argument("--json", type=Path, help="write table C's figures here")
+    ap.add_argument("--echo-node", action="store_true", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
+    if a.echo_node:
+        return echo_node_main()
     env = _env()
     log_dir = Path(tempfile.mkdtemp(prefix="bench_ros_"))
     load = os.getloadavg()
@@ -303,6 +509,37 @@ def main(argv=None):
             print("   back = from the start of the physics step (its wrench stamp t0 + s·dt) to the feedback "
                   "arriving here, ms: step + 2 DDS hops + probe_node; the rest of the latency is the way in "
                   "(2 hops + probe_node) and the wait for the next tick (0–1 ms)")
+        if not a.skip_transport:
+            rows = [bench_transport(b, env, log_dir, a.seconds, a.transport_scene)]
+            if not a.no_level5:
+                rows.append(bench_transport(b, env, log_dir, a.seconds, _level5_scene(log_dir), record=False))
+            print(f"\nC. force at transport speed: press + stroke at 1 kHz, {a.seconds:g} s; local model in "
+                  f"probe_node vs a bare echo, same run")
+            print("   goals: latency <= 1.3x echo at p50 and p99; force_rms_error_rel <= 5 %; feedback 1 kHz "
+                  "when the physics is slower")
+            print(f"{'scene':>11} {'lat p50':>8} {'lat p99':>8} {'echo p50':>9} {'echo p99':>9} {'x p50':>6} "
+                  f"{'x p99':>6} {'F err':>7} {'peak N':>7} {'pairs':>6} {'fb Hz':>7} {'wrench Hz':>10} "
+                  f"{'RTF':>5} {'lag ms':>7} {'CPU sim':>8} {'probe':>6} {'echo':>5}")
+            for r in rows:
+                print(f"{r['scene']:>11} {r['latency_p50_ms']:>8.3f} {r['latency_p99_ms']:>8.3f} "
+                      f"{r['echo_p50_ms']:>9.3f} {r['echo_p99_ms']:>9.3f} "
+                      f"{r['latency_p50_ms'] / r['echo_p50_ms']:>6.2f} {r['latency_p99_ms'] / r['echo_p99_ms']:>6.2f} "
+                      f"{100 * r['force_rms_error_rel']:>6.2f}% {r['force_peak_n']:>7.3f} {r['pairs']:>6} "
+                      f"{r['feedback_rate_hz']:>7.1f} {r['wrench_rate_hz']:>10.1f} {r['real_time_factor']:>5.2f} "
+                      f"{r['lag_ms']:>7.2f} {r['cpu_sim']:>8.0f} {r['cpu_probe']:>6.0f} {r['cpu_echo']:>5.0f}",
+                      flush=True)
+            print("   lat = a pose's send → the feedback stamped with its stamp arriving here (ms); echo = the same "
+                  "through the echo node; x = lat / echo; F err = RMS |rendered − simulated| / peak over the poses "
+                  "the simulation applied; RTF, lag = sim_node's real_time_factor and stamp lag p99 (diagnostics)")
+            if a.json:
+                main_row = rows[0]
+                out = {k: main_row[k] for k in ("latency_p50_ms", "latency_p99_ms", "echo_p50_ms", "echo_p99_ms",
+                                                 "force_rms_error_rel")}
+                out.update(scene=main_row["scene"], seconds=a.seconds, load_average=list(os.getloadavg()),
+                           rows=rows)
+                a.json.parent.mkdir(parents=True, exist_ok=True)
+                a.json.write_text(json.dumps(out, indent=2) + "\n")
+                print(f"   wrote {a.json}")
     finally:
         b.close()
 

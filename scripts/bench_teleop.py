@@ -2,7 +2,13 @@
 """The closed haptic loop through an emulated network: stable or not, with and without passivity.
 
     .venv/bin/python scripts/bench_teleop.py --delay-ms D [--jitter 0.2] [--loss 0.01] \\
-        [--no-passivity] [--scene sphere_fem] [--motion press|stroke] [--seconds 8] --json FILE
+        [--no-passivity] [--scene sphere_fem|flag] [--motion press|stroke|push_flag] [--seconds 8] \\
+        [--network-at device|sim] --json FILE
+    .venv/bin/python scripts/bench_teleop.py --delay-ms 0,10,50,100,200 --plot PNG --json FILE   # sweep, on and off
+
+``--network-at sim`` puts the network between probe_node — beside the device, rendering the local
+model at every device pose — and sim_node (three lines: probe/pose out, probe/wrench and
+probe/local_model back) instead of between the device and probe_node.
 
 Starts sim_node, probe_node, one ``channel`` (two lines: the device's ``dev/operator/pose`` →
 ``operator/pose`` and ``operator/force_feedback`` → ``dev/operator/force_feedback``, each with a
@@ -69,7 +75,7 @@ def _stop(p, timeout=10.0):
 
 
 def run(delay_ms: float, passivity: bool, jitter: float, loss: float, scene: str, motion: str,
-        seconds: float) -> dict:
+        seconds: float, trace: Path | None = None, network_at: str = "device") -> dict:
     import rclpy
     from geometry_msgs.msg import PoseStamped, WrenchStamped
     from rclpy.qos import QoSProfile
@@ -87,27 +93,39 @@ def run(delay_ms: float, passivity: bool, jitter: float, loss: float, scene: str
     def on_force(m):
         with lock:
             forces.append(float(np.linalg.norm([m.wrench.force.x, m.wrench.force.y, m.wrench.force.z])))
-    node.create_subscription(PoseStamped, "dev/operator/pose", on_pose, QoSProfile(depth=1000))
-    node.create_subscription(WrenchStamped, "dev/operator/force_feedback", on_force, QoSProfile(depth=1000))
+    dev_ns = "dev/" if network_at == "device" else ""
+    node.create_subscription(PoseStamped, f"{dev_ns}operator/pose", on_pose, QoSProfile(depth=1000))
+    node.create_subscription(WrenchStamped, f"{dev_ns}operator/force_feedback", on_force, QoSProfile(depth=1000))
     spin = threading.Thread(target=rclpy.spin, args=(node,), daemon=True)
     spin.start()
     procs = []
     try:
         procs.append(_start("sim_node", ["--params-file", str(REPO / "config/sim_node.yaml"), "-p", f"scene:={scene}",
                                          "-p", "mesh_rate_hz:=0.0"], env, log_dir))
-        procs.append(_start("probe_node", ["--params-file", str(REPO / "config/probe.yaml")], env, log_dir))
         d = float(delay_ms)
-        procs.append(_start("channel", [
-            "-p", "inputs:=[dev/operator/pose,operator/force_feedback]",
-            "-p", "outputs:=[operator/pose,dev/operator/force_feedback]",
-            "-p", "types:=[geometry_msgs/msg/PoseStamped,geometry_msgs/msg/WrenchStamped]",
-            "-p", f"delay_ms:={d}", "-p", f"jitter_ms:={jitter * d}", "-p", f"loss:={loss}"], env, log_dir))
+        if network_at == "device":              # device | network | probe_node, sim_node
+            procs.append(_start("probe_node", ["--params-file", str(REPO / "config/probe.yaml")], env, log_dir))
+            lines = ["-p", "inputs:=[dev/operator/pose,operator/force_feedback]",
+                     "-p", "outputs:=[operator/pose,dev/operator/force_feedback]",
+                     "-p", "types:=[geometry_msgs/msg/PoseStamped,geometry_msgs/msg/WrenchStamped]"]
+        else:                                    # device, probe_node (local model) | network | sim_node
+            procs.append(_start("probe_node", ["--params-file", str(REPO / "config/probe.yaml"),
+                                               "-r", "probe/pose:=op/probe/pose", "-r", "probe/wrench:=op/probe/wrench",
+                                               "-r", "probe/local_model:=op/probe/local_model"], env, log_dir))
+            lines = ["-p", "inputs:=[op/probe/pose,probe/wrench,probe/local_model]",
+                     "-p", "outputs:=[probe/pose,op/probe/wrench,op/probe/local_model]",
+                     "-p", "types:=[geometry_msgs/msg/PoseStamped,geometry_msgs/msg/WrenchStamped,"
+                           "std_msgs/msg/Float64MultiArray]"]
+        procs.append(_start("channel", [*lines, "-p", f"delay_ms:={d}", "-p", f"jitter_ms:={jitter * d}",
+                                        "-p", f"loss:={loss}"], env, log_dir))
         time.sleep(3.0)                          # sim_node loads its scene; discovery
         dev = _start("virtual_device", [
             "--params-file", str(REPO / "config/virtual_device.yaml"), "-p", f"scene:={scene}",
             "-p", f"motion:={motion}", "-p", "period:=4.0", "-p", f"duration_s:={seconds}",
             "-p", f"passivity:={'true' if passivity else 'false'}",
-            "-r", "operator/pose:=dev/operator/pose", "-r", "operator/force_feedback:=dev/operator/force_feedback"],
+            *(["-p", f"trace_file:={trace}"] if trace else []),
+            *(["-r", "operator/pose:=dev/operator/pose", "-r", "operator/force_feedback:=dev/operator/force_feedback"]
+              if network_at == "device" else [])],
             env, log_dir)
         procs.append(dev)
         dev.wait(timeout=seconds + 120)
@@ -131,27 +149,90 @@ def run(delay_ms: float, passivity: bool, jitter: float, loss: float, scene: str
         smooth = np.stack([np.convolve(v[:, i], kern, mode="same") for i in range(3)], axis=1)
         tail = slice(max(len(v) - 2000, k), len(v) - k)
         vel_rms = float(np.sqrt(np.mean(np.sum((v[tail] - smooth[tail]) ** 2, axis=1))))
-    return {"delay_ms": delay_ms, "passivity": passivity, "jitter": jitter, "loss": loss, "scene": scene,
+    return {"delay_ms": delay_ms, "passivity": passivity, "network_at": network_at, "jitter": jitter, "loss": loss, "scene": scene,
             "motion": motion, "energy_min_j": float(m[-1]) if m else float("nan"), "vel_rms_mps": vel_rms,
             "stable": bool(vel_rms < STABLE_VEL_RMS), "peak_force_n": peak, "poses": int(len(arr)),
-            "logs": str(log_dir)}
+            "logs": str(log_dir), "trace": str(trace) if trace else None}
+
+
+def plot(results: list, out: Path) -> None:
+    """Force at the device and the observer's energy over time, with and without the controller,
+    one column per delay (from the runs' traces)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    delays = sorted({r["delay_ms"] for r in results})
+    fig, axes = plt.subplots(2, len(delays), figsize=(4.2 * len(delays), 5.6), sharex=True, squeeze=False)
+    for j, d in enumerate(delays):
+        for r in results:
+            if r["delay_ms"] != d or not r.get("trace"):
+                continue
+            z = np.load(r["trace"])
+            cols = list(z["columns"])
+            tr = z["trace"]
+            t = tr[:, cols.index("t")]
+            f = np.linalg.norm(tr[:, [cols.index(c) for c in ("fb_x", "fb_y", "fb_z")]], axis=1)
+            e = tr[:, cols.index("energy_j")]
+            lab = ("passivity on" if r["passivity"] else "off") + (" (stable)" if r["stable"] else " (UNSTABLE)")
+            style = dict(lw=0.8, color="C0" if r["passivity"] else "C3")
+            axes[0, j].plot(t, f, label=lab, **style)
+            axes[1, j].plot(t, e, **style)
+        axes[0, j].set_title(f"one-way delay {d:g} ms")
+        axes[0, j].legend(fontsize=7, loc="upper right")
+        axes[1, j].set_xlabel("t (s)")
+    axes[0, 0].set_ylabel("|feedback| at the device (N)")
+    axes[1, 0].set_ylabel("observer energy E (J)")
+    fig.suptitle(f"closed loop through the channel (network at the {results[0]['network_at']} side of probe_node): "
+                 f"{results[0]['scene']}, {results[0]['motion']}, "
+                 f"jitter {results[0]['jitter']:.0%} of the delay, loss {results[0]['loss']:.0%}", fontsize=9)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=90)
+    print(f"wrote {out}")
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--delay-ms", type=float, required=True, help="one-way delay of each line, ms")
+    ap.add_argument("--delay-ms", required=True,
+                    help="one-way delay of each line, ms (comma-separated for a sweep, with --plot)")
     ap.add_argument("--jitter", type=float, default=0.2, help="jitter standard deviation / delay (default 0.2)")
     ap.add_argument("--loss", type=float, default=0.01, help="loss probability per message (default 0.01)")
     ap.add_argument("--no-passivity", action="store_true")
     ap.add_argument("--scene", default="sphere_fem")
-    ap.add_argument("--motion", default="press", choices=("press", "stroke"))
+    ap.add_argument("--motion", default=None, choices=("press", "stroke", "push_flag"),
+                    help="default: press on a sphere, push_flag on a flag")
     ap.add_argument("--seconds", type=float, default=8.0)
-    ap.add_argument("--json", default=None, help="write the result here")
+    ap.add_argument("--network-at", default="device", choices=("device", "sim"),
+                    help="where the network sits: between the device and probe_node (default), or between "
+                         "probe_node, beside the device with its local model, and sim_node")
+    ap.add_argument("--json", default=None, help="write the result here (a list with --plot)")
+    ap.add_argument("--plot", type=Path, default=None,
+                    help="run every delay with and without the controller, keep the traces and plot force "
+                         "and energy to this PNG")
     a = ap.parse_args(argv)
-    r = run(a.delay_ms, not a.no_passivity, a.jitter, a.loss, a.scene, a.motion, a.seconds)
-    print(json.dumps(r, indent=1))
+    motion = a.motion or ("push_flag" if a.scene.startswith("flag") else "press")
+    delays = [float(x) for x in str(a.delay_ms).split(",")]
+    if a.plot is None:
+        if len(delays) != 1:
+            ap.error("--delay-ms: one value without --plot")
+        r = run(delays[0], not a.no_passivity, a.jitter, a.loss, a.scene, motion, a.seconds,
+                network_at=a.network_at)
+        print(json.dumps(r, indent=1))
+        if a.json:
+            Path(a.json).write_text(json.dumps(r, indent=1) + "\n")
+        return
+    trace_dir = Path(tempfile.mkdtemp(prefix="bench_teleop_traces_"))
+    results = []
+    for d in delays:
+        for on in (True, False):
+            r = run(d, on, a.jitter, a.loss, a.scene, motion, a.seconds,
+                    trace=trace_dir / f"{a.scene}_{d:g}ms_{'on' if on else 'off'}.npz", network_at=a.network_at)
+            print(json.dumps({k: v for k, v in r.items() if k not in ("logs",)}), flush=True)
+            results.append(r)
+    plot(results, a.plot)
     if a.json:
-        Path(a.json).write_text(json.dumps(r, indent=1) + "\n")
+        Path(a.json).write_text(json.dumps(results, indent=1) + "\n")
 
 
 if __name__ == "__main__":

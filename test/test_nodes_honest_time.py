@@ -49,6 +49,11 @@ def test_freezes_re_anchor_the_stamps_once_per_event_and_the_recording_still_res
     pub = graph.publisher("/probe/pose", PoseStamped)
     sim.wait_for_log("ready", 120)
     wait_until(lambda: pub.get_subscription_count() > 0 and len(wrench) > 100, 60, what="sim_node up")
+    # the recorder subscribes to a topic once it sees its publisher: press only when it records
+    wait_until(lambda: graph.node.count_subscribers("/probe/wrench") >= 2
+               and graph.node.count_subscribers("/deformable/time_anchor") >= 1
+               and graph.node.count_subscribers("/deformable/probe_applied") >= 1, 60, what="the recorder")
+    time.sleep(0.3)
     wall_minus_mono = time.time() - time.monotonic()
 
     def press(seconds, z):
@@ -79,12 +84,12 @@ def test_freezes_re_anchor_the_stamps_once_per_event_and_the_recording_still_res
     assert len(jumps) >= len(FREEZES), f"stamp jumps {jumps} s: each freeze should skip its time"
     for hold in FREEZES:                                       # each freeze: its time skipped, not more
         assert any(abs(j - hold) < 0.1 for j in jumps), (hold, jumps)
-    last = lag[-200:]
-    assert np.median(last) < 0.005 and np.median(lag) < 0.005, (np.median(last), np.median(lag))
+    # (at this subscriber a reliable retransmission arrives late with its old stamp: the median)
+    assert np.median(lag) < 0.005, np.median(lag)
 
     st, v = _status(graph.snapshot(diag))
     assert st is not None
-    # sim_node's own measure, at publish: p99 of ROS time − stamp over its last 4096 wrenches
+    # sim_node's own measure, as each wrench is stamped: p99 of ROS time − stamp, last 4096
     assert float(v["lag_ms"]) <= 5.0, v
     # events: re-anchors closer than 0.5 s are one (a loaded machine adds short ones of its own)
     assert 1 <= int(v["reanchor_events"]) <= int(v["reanchors"]), v

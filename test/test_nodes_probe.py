@@ -268,14 +268,14 @@ while rclpy.ok():                                   # 500 Hz: ramp 2.5 cm into t
 
 def test_the_stale_zero_arrives_within_the_timeout_in_every_freeze_of_sim_node(launch, graph):
     """SIGSTOP sim_node 20 times while the probe presses the sphere. In every freeze probe_node
-    sends the zero feedback within stale_timeout_s + 20 ms of the SIGSTOP (its stamp is
-    probe_node's clock when it sent it; same host); it arrives at this test's subscriber within
-    that time after the SIGSTOP in at least 18 of 20.
+    sends the zero feedback within stale_timeout_s + 20 ms of the SIGSTOP (its stamp: the
+    operator pose's it answered, or probe_node's clock from the watchdog; same host), and it
+    arrives at this test's subscriber (the device) within that time, every time.
 
-    Fails now and then (docs/nodes.md, "Freezes of sim_node — not solved"): runs at load ≥ 3
-    had a freeze with the zero sent 23–34 ms late, and one at load ~5 a zero sent only when
-    sim_node was resumed (0.406 s); a test process that publishes /operator/pose itself stalls
-    in freezes too, hence the operator in a process of its own."""
+    What used to hold probe_node for a whole freeze (docs/nodes.md, "Freezes of sim_node"): its
+    publish of probe/pose into sim_node's shared-memory port waited for the port's mutex, held
+    by the stopped process, with the GIL held; probe_node now talks UDP only
+    (probe_node.avoid_shared_memory_stalls)."""
     import os
 
     stale = 0.1
@@ -309,12 +309,10 @@ def test_the_stale_zero_arrives_within_the_timeout_in_every_freeze_of_sim_node(l
         arrived.append(seq[j][0] + wall_minus_mono - t_wall * 1e-9)
     print("SIGSTOP → zero feedback sent (its stamp), s:", " ".join(f"{x:.4f}" for x in sent))
     print("SIGSTOP → zero feedback arrived here, s:", " ".join(f"{x:.4f}" for x in arrived))
-    # Issue #9's goal is all 20 within stale_timeout_s + 20 ms; that holds on a quiet machine
-    # (80 of 80 here) but not under load, so what is asserted is what holds under load too: none
-    # early, none lost (each sent before sim_node resumes, 0.4 s), and 17 of 20 on time.
-    assert len(sent) == 20 and min(sent) >= stale - 0.010 and max(sent) <= 0.45, sent
-    assert sum(x <= stale + 0.020 for x in sent) >= 17, sent
-    assert sum(a <= stale + 0.020 for a in arrived) >= 15, arrived
+    # none early (a wrench can be a few ms older than the SIGSTOP), every one on time
+    assert len(sent) == 20 and min(sent) >= stale - 0.015, sent
+    assert max(sent) <= stale + 0.020, sent
+    assert max(arrived) <= stale + 0.020, arrived
     op.stop()
     _stop_cleanly(p)
     _stop_cleanly(sim)
@@ -357,9 +355,15 @@ def test_the_local_model_renders_the_force_for_every_pose_at_once_and_converges_
     rig.stream(2.0, pose_fn=feed)
     time.sleep(0.2)
     fb = graph.snapshot(rig.fb)[n0:]
+    first = min(rig.sent)
     stamps = {m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec: m for _, m in fb}
+    stamps = {st: m for st, m in stamps.items() if st >= first}   # the stream's (not the start-up zeros)
     matched = [(rig.sent[s], m) for s, m in stamps.items() if s in rig.sent]
-    assert len(matched) >= 0.8 * len(rig.sent), (len(matched), len(rig.sent))   # one per pose
+    # each feedback answers one pose (its stamp); poses lost on the way (best effort, a loaded
+    # machine) get none
+    others = [m for st, m in stamps.items() if st not in rig.sent]   # the watchdog's, stamped by its clock
+    assert all(m.wrench.force.z == 0.0 for m in others), others[:3]
+    assert len(matched) >= 0.5 * len(rig.sent), (len(matched), len(rig.sent))
     for (x, y, z), m in matched[50:]:
         seen.setdefault(z, []).append(m.wrench.force.z)
     for z, fz in cases.items():

@@ -41,6 +41,7 @@ the clutch is disengaged. Torque is always zero (3-DOF devices).
 from __future__ import annotations
 
 import math
+import os
 import sys
 import threading
 import time
@@ -377,7 +378,26 @@ class ProbeNode(Node):
         self.pub_diag.publish(arr)
 
 
+def avoid_shared_memory_stalls(environ=None) -> bool:
+    """Use Fast DDS's UDP transport only, unless the environment chose its transports.
+
+    Why: a publish to a peer's shared-memory port takes that port's interprocess mutex; a peer
+    stopped (SIGSTOP, a debugger, a stalled VM) while holding it blocks the publish until it
+    resumes, and rclpy holds the GIL through the publish, so every thread of this process stops
+    with it — the stale watchdog included: the last force stood for the whole freeze. Caught in
+    2 of 60 SIGSTOPs of sim_node (py-spy: ``Publisher.publish`` of probe/pose in
+    ``SharedMemManager::Port::try_push`` → ``interprocess_mutex::lock``). A UDP send on loopback
+    never waits for the receiver. Set ``FASTDDS_BUILTIN_TRANSPORTS`` (e.g. ``DEFAULT``) to choose
+    otherwise. Returns whether it set it."""
+    env = os.environ if environ is None else environ
+    if env.get("FASTDDS_BUILTIN_TRANSPORTS") or env.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp") != "rmw_fastrtps_cpp":
+        return False
+    env["FASTDDS_BUILTIN_TRANSPORTS"] = "UDPv4"
+    return True
+
+
 def main():
+    avoid_shared_memory_stalls()
     main_exit(ProbeNode)
 
 

@@ -19,11 +19,11 @@ applied at the next physics step. Publishes
   from which probe_node renders the force at every operator pose without waiting for the physics.
 - ``deformable/time_anchor`` (std_msgs/Float64MultiArray ``step,sec,nanosec,skipped_steps``,
   reliable, transient local) at the first tick and at every re-anchor: step s has stamp
-  (sec, nanosec). Honest time: when the step about to run is due more than ``max_stamp_lag_ms``
-  behind ROS time (the physics cannot keep up, or the process was frozen), whole steps of stamp
+  (sec, nanosec). Honest time: when a tick's last step would be stamped more than
+  ``max_stamp_lag_ms`` behind ROS time (the physics cannot keep up, or the process was frozen), whole steps of stamp
   time are skipped (k_s grows) so that stamps are ROS time again, the loop drops its backlog, and
   one warning is logged per event; /diagnostics is WARN with ``real_time_factor`` and ``lag_ms``
-  (p99 of ROS time − stamp at publish). The body's own time stays continuous; re-simulation
+  (p99 of ROS time − stamp when the wrench is stamped, just before it is published). The body's own time stays continuous; re-simulation
   follows the anchors.
 - ``deformable/probe_applied`` (PoseStamped, ``world_frame``) whenever the applied centre
   changes, stamped with t_s of the first step s that used it: the same stamp as that step's
@@ -196,7 +196,7 @@ class SimNode(Node):
         self.n_reanchor_events = 0
         self._t_last_reanchor = -math.inf
         self._event_skipped = 0
-        self.stamp_lag = Ring(4096)                     # ROS time − stamp at each wrench publish, s
+        self.stamp_lag = Ring(4096)                     # ROS time − stamp as each wrench is stamped, s
 
         self._wrench_enc = cdr.wrench_stamped_encoder(p.world_frame)
         self._applied_enc = cdr.pose_stamped_encoder(p.world_frame)
@@ -283,20 +283,22 @@ class SimNode(Node):
         self.pub_anchor.publish(self._anchor_enc.encode((float(s), float(sec), float(nsec), float(skipped))))
 
     def _keep_time(self):
-        """Honest time: if the step about to run is due more than max_stamp_lag_ms behind ROS
-        time (the physics fell behind: a busy CPU, a freeze), skip whole steps of stamp time so
-        that its stamp is ROS time again, tell the loop to drop its backlog, and announce the new
-        step ↔ stamp pair on deformable/time_anchor (re-simulation follows it). One warning per
-        event (re-anchors closer than REANCHOR_EVENT_GAP_S belong to one)."""
-        s_next = self.step_index + self.n_sub
-        lag_ns = self.get_clock().now().nanoseconds - self.stamp_ns(s_next)
+        """Honest time, before a tick's wrench goes out: if the step just computed is stamped more
+        than max_stamp_lag_ms behind ROS time (the physics fell behind: a busy CPU, a freeze),
+        skip whole steps of stamp time so that its stamp is ROS time again, tell the loop to drop
+        its backlog, and announce the new step ↔ stamp pair on deformable/time_anchor (re-
+        simulation follows it; the centre applied to this step keeps the stamp it was published
+        with, which the previous anchor maps to this step). One warning per event (re-anchors
+        closer than REANCHOR_EVENT_GAP_S belong to one)."""
+        s = self.step_index
+        lag_ns = self.get_clock().now().nanoseconds - self.stamp_ns(s)
         if lag_ns <= self.p.max_stamp_lag_ms * 1e6:
             return
         m = int(lag_ns // self.dt_ns)
         self.stamp_skip += m
         self.n_reanchors += 1
         self._physics.reanchor()
-        self._publish_anchor(s_next, m)
+        self._publish_anchor(s, m)
         now = time.monotonic()
         if now - self._t_last_reanchor > REANCHOR_EVENT_GAP_S:
             self.n_reanchor_events += 1
@@ -336,10 +338,6 @@ class SimNode(Node):
     # ------------------------------------------------------------- physics (1 kHz thread)
     def _physics_tick(self, _k: int):
         sim = self.sim
-        if _k == 0:
-            self._publish_anchor(self.step_index + self.n_sub, 0)
-        else:
-            self._keep_time()
         if self._reset_req.is_set():
             sim.reset()
             self._applied = None
@@ -364,13 +362,17 @@ class SimNode(Node):
             self._diverged(e)
         self.step_time.append(time.perf_counter() - t)
         self.step_index += self.n_sub
+        if _k == 0:
+            self._publish_anchor(self.step_index, 0)
+        else:
+            self._keep_time()
         stamp_ns = self.stamp_ns(self.step_index)
+        self.stamp_lag.append((self.get_clock().now().nanoseconds - stamp_ns) * 1e-9)
         stamp = cdr.split_stamp(stamp_ns)
         force = self._safe_force(fx, fy, fz)
         self.pub_wrench.publish(self._wrench_enc.encode(stamp, force))
         if self.pub_local is not None and self._applied is not None:
             self._publish_local(stamp, force, diverged)
-        self.stamp_lag.append((self.get_clock().now().nanoseconds - stamp_ns) * 1e-9)
         if self.pub_clock is not None:
             self.pub_clock.publish(cdr.encode_clock(stamp))
         if self._frame_req.is_set():

@@ -15,6 +15,7 @@ namespace moves them). After ``duration_s`` (0 = forever) the node exits 0, as o
 from __future__ import annotations
 
 import math
+import os
 import threading
 import time
 
@@ -56,8 +57,20 @@ SPEC = [r for r in _DEMO_SPEC if r.name in _MOTION_PARAMS] + [
     P.Param("passivity_alpha_max", 0.0, "largest damping the controller renders (0: mass_kg · rate_hz, the "
             "stable limit of the device step)", "N·s/m", low=0.0, high=1.0e5, read_only=RO),
     P.Param("frame_id", "device", "frame_id of operator/pose, and expected on operator/force_feedback", read_only=RO),
+    P.Param("trace_file", "", "write the loop's trace here (.npz, at exit: t, target, x, v, feedback received, "
+            "force applied, passivity energy and damping, per tick; empty: off)", read_only=RO),
+    P.Param("trace_max_s", 120.0, "longest trace kept (the first trace_max_s seconds)", "s", low=1.0, high=3600.0,
+            read_only=RO),
     P.Param("executor", "events", "rclpy executor", choices=EXECUTORS, read_only=RO),
 ]
+
+
+#: Columns of the trace (``trace_file``): time (s since start), the hand's target (m), the device's
+#: position (m) and velocity (m/s), the feedback received (N, device frame, zero when stale), the
+#: force applied to the device after the passivity controller (N), the observer's energy (J) and
+#: the controller's damping α (N·s/m).
+TRACE_COLUMNS = ("t", "target_x", "target_y", "target_z", "x", "y", "z", "vx", "vy", "vz",
+                 "fb_x", "fb_y", "fb_z", "f_x", "f_y", "f_z", "energy_j", "alpha_n_s_per_m")
 
 
 class VirtualDevice(Node):
@@ -87,6 +100,11 @@ class VirtualDevice(Node):
         self._n_total = int(round(p.duration_s * p.rate_hz)) if p.duration_s > 0 else None
         self._loop = RateLoop(p.rate_hz, self._tick, "virtual_device", on_error=self._loop_error)
         self._t0 = None
+        if p.trace_file and not os.path.isdir(os.path.dirname(os.path.abspath(p.trace_file))):
+            raise P.ParameterError("trace_file", p.trace_file, "a file in an existing directory (or empty: off)")
+        self._trace = np.full((int(p.trace_max_s * p.rate_hz), len(TRACE_COLUMNS)), np.nan) if p.trace_file else None
+        self._n_trace = 0
+        self._trace_written = False
 
     def start(self):
         self._t0 = time.perf_counter()
@@ -100,9 +118,22 @@ class VirtualDevice(Node):
 
     def close(self):
         self._loop.stop()
+        self._write_trace()
         pc = self.passivity
         self.get_logger().info(f"passivity: energy_min_j={pc.energy_min:.6g} energy_j={pc.energy:.6g} "
                                f"dissipated_j={pc.dissipated:.6g} active_ticks={pc.active_samples}")
+
+    def _write_trace(self):
+        if self._trace is None or self._trace_written:
+            return
+        self._trace_written = True
+        path = self.p.trace_file
+        try:
+            n = self._n_trace
+            np.savez(path, columns=np.array(TRACE_COLUMNS), trace=self._trace[:n], passivity=self.p.passivity)
+            self.get_logger().info(f"trace: {n} ticks written to {path}")
+        except OSError as e:
+            self.get_logger().error(f"trace_file {path!r}: {e}")
 
     def _loop_error(self, e):
         if self.context.ok():
@@ -139,6 +170,7 @@ class VirtualDevice(Node):
                                    f"feedback received {self.n['feedback']}, stale ticks {self.n['stale_ticks']}, "
                                    f"wrong frame {self.n['wrong_frame']}")
             self._loop.stop(timeout=0)
+            self._write_trace()
             rclpy.try_shutdown()
             return
         t = (k + 1) * self.h
@@ -150,8 +182,14 @@ class VirtualDevice(Node):
             f = self._fb if fresh else (0.0, 0.0, 0.0)
         if not fresh:
             self.n["stale_ticks"] += 1
-        f = self.passivity.step(f, self.device.v)    # observer always; controller when enabled
+        fb = f
+        v0 = self.device.v.copy()
+        f = self.passivity.step(f, v0)               # observer always; controller when enabled
         x = self.device.step(self.h, xt, f, vt)
+        if self._trace is not None and self._n_trace < len(self._trace):
+            self._trace[self._n_trace] = (t, *xt, *x, *self.device.v, *fb, *f, self.passivity.energy,
+                                          self.passivity.alpha)
+            self._n_trace += 1
         if not np.all(np.isfinite(x)):           # cannot happen with finite inputs (core docstring)
             raise FloatingPointError(f"device state not finite: {x}")
         stamp = cdr.split_stamp(self.get_clock().now().nanoseconds)
