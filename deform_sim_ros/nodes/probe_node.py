@@ -236,10 +236,8 @@ class ProbeNode(Node):
             return
         self.n["clamped"] += self.map.clamped
         pw, qw = world
-        self.pub_pose.publish(self._pose_enc.encode((sec, nsec), (*pw, *qw)))
-        self.n["published"] += 1
         with self._lock:
-            if self._rendering(now):            # force at transport speed: for this very pose
+            if self._rendering(now):            # force at transport speed: for this very pose, first
                 if self._stale_now(now):
                     f = self.shaper.zero(now)
                 else:
@@ -247,6 +245,8 @@ class ProbeNode(Node):
                     f = self.shaper.shape(self.map.force_to_device(fw), now)
                     self.n["rendered"] += 1
                 self._send_feedback((sec, nsec), f, now)
+        self.pub_pose.publish(self._pose_enc.encode((sec, nsec), (*pw, *qw)))
+        self.n["published"] += 1
 
     def _rendering(self, now: float) -> bool:
         """Feedback comes from the local model: asked for, and a local model is arriving."""

@@ -88,8 +88,8 @@ class LocalContactModel:
             return                                      # renders zero (f0 = 0, no plane)
         self.t = float(t)
         self.active = bool(active)
-        self.f0 = f0.copy()
-        self.x0 = x0.copy()
+        self.f0 = f0.astype(float).copy()
+        self.x0 = x0.astype(float).copy()
         nn = float(np.linalg.norm(n))
         self.n = n / nn if nn > 0 else np.zeros(3)
         self.depth = min(float(depth), self.depth_max)
@@ -101,13 +101,17 @@ class LocalContactModel:
         self.updates += 1
 
     def render(self, t: float, x) -> np.ndarray:
-        """The force (3,) N for a tool centre ``x`` (m) at time ``t`` (s)."""
+        """The force (3,) N for a tool centre ``x`` (m) at time ``t`` (s). Plain floats: it runs
+        at every device pose (~3 µs)."""
         age = t - self.t
-        if age > self.stale_s or not np.all(np.isfinite(self.f0)):
+        f0 = self.f0
+        if age > self.stale_s or not (math.isfinite(f0[0]) and math.isfinite(f0[1]) and math.isfinite(f0[2])):
             return np.zeros(3)
-        if not float(self.n @ self.n) > 0.0:            # no plane: zero-order hold
-            return self._limit(self.f0.copy())
-        dd = float((self.x0 - np.asarray(x, dtype=float)) @ self.n)
+        nx, ny, nz = float(self.n[0]), float(self.n[1]), float(self.n[2])
+        if nx * nx + ny * ny + nz * nz == 0.0:          # no plane: zero-order hold
+            return self._limit(float(f0[0]), float(f0[1]), float(f0[2]))
+        x0 = self.x0
+        dd = (x0[0] - x[0]) * nx + (x0[1] - x[1]) * ny + (x0[2] - x[2]) * nz
         dd = min(dd, self.v_max * (max(age, 0.0) + LEAD_S))
         d = min(self.depth + dd, self.depth_max)
         if d <= 0.0:
@@ -116,14 +120,15 @@ class LocalContactModel:
         dfn = self.stiffness * (d ** p - max(self.depth, 0.0) ** p)
         bound = self.k_max * abs(d - self.depth)
         dfn = min(max(dfn, -bound), bound)
-        f = self.f0 + dfn * self.n
-        fn = float(f @ self.n)
+        fx, fy, fz = float(f0[0]) + dfn * nx, float(f0[1]) + dfn * ny, float(f0[2]) + dfn * nz
+        fn = fx * nx + fy * ny + fz * nz
         if fn < 0.0:
-            f -= fn * self.n
-        return self._limit(f)
+            fx, fy, fz = fx - fn * nx, fy - fn * ny, fz - fn * nz
+        return self._limit(fx, fy, fz)
 
-    def _limit(self, f: np.ndarray) -> np.ndarray:
-        mag = float(np.linalg.norm(f))
+    def _limit(self, fx: float, fy: float, fz: float) -> np.ndarray:
+        mag = math.sqrt(fx * fx + fy * fy + fz * fz)
         if mag > self.f_max:
-            f *= self.f_max / mag
-        return f
+            s = self.f_max / mag
+            fx, fy, fz = fx * s, fy * s, fz * s
+        return np.array((fx, fy, fz))
