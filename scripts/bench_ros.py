@@ -436,7 +436,7 @@ def bench_transport(b: Bench, env, log_dir, seconds, scene, record=True):
                 "latency_p50_ms": float(np.percentile(lat, 50)), "latency_p99_ms": float(np.percentile(lat, 99)),
                 "echo_p50_ms": float(np.percentile(elat, 50)), "echo_p99_ms": float(np.percentile(elat, 99)),
                 "force_rms_error_rel": rms / peak, "force_peak_n": peak, "pairs": len(pairs),
-                "feedback_rate_hz": len(fb_times) / el, "wrench_rate_hz": len(w_times) / el,
+                "pose_rate_hz": len(sent) / el, "feedback_rate_hz": len(fb_times) / el, "wrench_rate_hz": len(w_times) / el,
                 "real_time_factor": float(diag.get("real_time_factor", "nan")),
                 "lag_ms": float(diag.get("lag_ms", "nan")), "reanchors": int(diag.get("reanchors", 0)),
                 "cpu_sim": cpu[procs[0].pid], "cpu_probe": cpu[procs[1].pid], "cpu_echo": cpu[echo.pid]}
@@ -524,7 +524,7 @@ def main(argv=None):
                 print(f"{r['scene']:>11} {r['latency_p50_ms']:>8.3f} {r['latency_p99_ms']:>8.3f} "
                       f"{r['echo_p50_ms']:>9.3f} {r['echo_p99_ms']:>9.3f} "
                       f"{r['latency_p50_ms'] / r['echo_p50_ms']:>6.2f} {r['latency_p99_ms'] / r['echo_p99_ms']:>6.2f} "
-                      f"{100 * r['force_rms_error_rel']:>6.2f}% {r['force_peak_n']:>7.3f} {r['pairs']:>6} "
+                      f"{100 * r['force_rms_error_rel']:>6.2f}% {r['force_peak_n']:>7.3f} {r['pairs']:>6} {r['pose_rate_hz']:>8.1f} "
                       f"{r['feedback_rate_hz']:>7.1f} {r['wrench_rate_hz']:>10.1f} {r['real_time_factor']:>5.2f} "
                       f"{r['lag_ms']:>7.2f} {r['cpu_sim']:>8.0f} {r['cpu_probe']:>6.0f} {r['cpu_echo']:>5.0f}",
                       flush=True)

@@ -20,7 +20,8 @@ Written to ``--json``:
 - ``delay_ms``, ``passivity``;
 - ``energy_min_j``: the passivity observer's minimum (virtual_device's own report);
 - ``vel_rms_mps``: RMS of the device velocity minus its 100 ms moving average over the last 2 s
-  (the scripted motion is smooth and slow; what remains is oscillation);
+  (the scripted motion is smooth and slow; what remains is oscillation), from virtual_device's
+  own trace (``trace_file``: every 1 kHz tick, none lost on the way; ``velocity_from`` says so);
 - ``stable``: vel_rms_mps below ``STABLE_VEL_RMS`` (2 cm/s: a hand feels a 0.3 mm tremor at
   ~10 Hz as a buzz; the unstable loops measured here shake it at ~1 m/s);
 - ``peak_force_n``: the largest feedback the device received.
@@ -82,6 +83,7 @@ def run(delay_ms: float, passivity: bool, jitter: float, loss: float, scene: str
 
     env = _env()
     log_dir = Path(tempfile.mkdtemp(prefix="bench_teleop_"))
+    trace = trace or log_dir / "trace.npz"     # the device's own samples: the velocity comes from them
     rclpy.init()
     node = rclpy.create_node("bench_teleop")
     poses, forces, lock = [], [], threading.Lock()
@@ -123,7 +125,7 @@ def run(delay_ms: float, passivity: bool, jitter: float, loss: float, scene: str
             "--params-file", str(REPO / "config/virtual_device.yaml"), "-p", f"scene:={scene}",
             "-p", f"motion:={motion}", "-p", "period:=4.0", "-p", f"duration_s:={seconds}",
             "-p", f"passivity:={'true' if passivity else 'false'}",
-            *(["-p", f"trace_file:={trace}"] if trace else []),
+            "-p", f"trace_file:={trace}",
             *(["-r", "operator/pose:=dev/operator/pose", "-r", "operator/force_feedback:=dev/operator/force_feedback"]
               if network_at == "device" else [])],
             env, log_dir)
@@ -140,6 +142,14 @@ def run(delay_ms: float, passivity: bool, jitter: float, loss: float, scene: str
         arr = np.array(poses)
         peak = max(forces) if forces else 0.0
     vel_rms = float("nan")
+    source = "poses received here"
+    if trace is not None and Path(trace).is_file():      # the device's own samples: none lost
+        z = np.load(trace)
+        cols = list(z["columns"])
+        tr = z["trace"]
+        tr = tr[np.all(np.isfinite(tr), axis=1)]
+        arr = np.c_[tr[:, cols.index("t")], tr[:, [cols.index(c) for c in ("x", "y", "z")]]]
+        source = "the device's trace"
     if len(arr) > 3000:
         t, x = arr[:, 0], arr[:, 1:]
         # device samples are 1 ms apart at the source: velocity by sample index, not receive time
@@ -152,6 +162,7 @@ def run(delay_ms: float, passivity: bool, jitter: float, loss: float, scene: str
     return {"delay_ms": delay_ms, "passivity": passivity, "network_at": network_at, "jitter": jitter, "loss": loss, "scene": scene,
             "motion": motion, "energy_min_j": float(m[-1]) if m else float("nan"), "vel_rms_mps": vel_rms,
             "stable": bool(vel_rms < STABLE_VEL_RMS), "peak_force_n": peak, "poses": int(len(arr)),
+            "velocity_from": source,
             "logs": str(log_dir), "trace": str(trace) if trace else None}
 
 
