@@ -120,7 +120,12 @@ def run(delay_ms: float, passivity: bool, jitter: float, loss: float, scene: str
                            "std_msgs/msg/Float64MultiArray]"]
         procs.append(_start("channel", [*lines, "-p", f"delay_ms:={d}", "-p", f"jitter_ms:={jitter * d}",
                                         "-p", f"loss:={loss}"], env, log_dir))
-        time.sleep(3.0)                          # sim_node loads its scene; discovery
+        t_end = time.monotonic() + 120           # sim_node loads its scene and compiles; discovery
+        while time.monotonic() < t_end and not (node.count_publishers("probe/wrench") >= 1
+                                                and node.count_publishers("probe/local_model") >= 1
+                                                and node.count_publishers(f"{dev_ns}operator/force_feedback") >= 1):
+            time.sleep(0.1)
+        time.sleep(1.0)
         dev = _start("virtual_device", [
             "--params-file", str(REPO / "config/virtual_device.yaml"), "-p", f"scene:={scene}",
             "-p", f"motion:={motion}", "-p", "period:=4.0", "-p", f"duration_s:={seconds}",

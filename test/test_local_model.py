@@ -71,3 +71,22 @@ def test_rendered_late_it_stays_within_5_percent_of_the_simulation(kind):
     assert r["rms_local"] <= 0.05 * r["peak"], r
     late = run("sphere_fem", kind, lag=10, seconds=1.5)       # a physics 10× slower than the device
     assert late["rms_local"] < late["rms_hold"]               # the model beats holding the last force
+
+
+def test_a_cloth_contact_has_no_depth_and_holds_the_simulations_force():
+    m = LocalContactModel()
+    m.update(1.0, True, [0.0, 0.6, 0.8], 0.0, [0.0, 0.3, 0.4], [0.1, 0.0, 0.7])   # open body: δ = 0
+    np.testing.assert_array_equal(m.render(1.001, [0.1, 0.0, 0.7]), [0.0, 0.3, 0.4])
+    np.testing.assert_array_equal(m.render(1.001, [0.1, 0.001, 0.7]), [0.0, 0.3, 0.4])
+
+
+def test_the_simulations_contact_info_gives_the_clearance_before_the_touch():
+    from deform_sim_ros.core import Simulation, load_scene
+
+    sim = Simulation(load_scene("sphere_fem"))
+    sim.set_probe([0.0, 0.0, 0.1 + 0.01 + 0.003])              # 3 mm above the top
+    sim.step(2)
+    active, n, depth, f = sim.contact_info()
+    assert not active and np.all(f == 0.0)
+    np.testing.assert_allclose(n, [0.0, 0.0, 1.0], atol=0.05)
+    assert -0.0035 < depth < -0.0025, depth                  # minus the clearance from the tangent plane

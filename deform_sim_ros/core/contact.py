@@ -258,7 +258,9 @@ def closed_contact(x, v, X, inv_mass, faces, ct_v, ct_q, flist, cst, c, r, kt, v
     margin = l_max + 4.0 * step
     # ---- foot: where the proxy meets the rest surface (god-object: never jumps through)
     if cst[C_ACTIVE] == 0.0:
-        if not (bbox[0] - r < cx < bbox[3] + r and bbox[1] - r < cy < bbox[4] + r and bbox[2] - r < cz < bbox[5] + r):
+        g = r + l_max                   # within an edge of touching, the foot is tracked: a device-side
+        # local model knows the tangent plane before the touch (Simulation.contact_info)
+        if not (bbox[0] - g < cx < bbox[3] + g and bbox[1] - g < cy < bbox[4] + g and bbox[2] - g < cz < bbox[5] + g):
             cst[C_LAST], cst[C_LAST + 1], cst[C_LAST + 2] = cx, cy, cz
             return 0.0, 0.0, 0.0
         nf = _face_list(X, faces, flist, cst, cx, cy, cz, r + l_max, margin)

@@ -29,10 +29,11 @@ hold). An update older than ``stale_s`` renders zero.
 
 The exponent p: a half-space pressed by a sphere has p = 3/2 (Hertz; Johnson 1985 §4.2), but
 the bodies here are 10 cm spheres pressed 2–8 mm by a 1 cm tool, whose force grows nearly
-linearly with depth. ``python -m deform_sim_ros.bench.local_model --exponents 1,1.2,1.5`` renders
-sphere_fem's press and stroke 2–10 ms late: p = 1 gives the least error at every lag (2 ms:
-0.95 % / 1.24 % of the peak for press / stroke, against 1.13 % / 1.65 % holding the last force;
-p = 1.5: 1.23 % / 1.30 %, and worse than holding at 5–10 ms), so p = 1 is the default.
+linearly with depth. ``python -m deform_sim_ros.bench.local_model --lags 2,5,10 --exponents 1,1.5``
+renders sphere_fem's press and stroke 2–10 ms late: p = 1 gives the least error at every lag
+(press / stroke, % of the peak: 0.95 / 1.16 at 2 ms, 2.05 / 2.75 at 5 ms, 3.96 / 5.39 at 10 ms;
+holding the last force: 1.15 / 1.58, 2.52 / 3.82, 4.77 / 7.44; p = 1.5: 1.22 / 1.18, 2.95 / 2.91,
+6.95 / 6.08, worse than holding on the press), so p = 1 is the default.
 """
 from __future__ import annotations
 
@@ -93,6 +94,8 @@ class LocalContactModel:
         nn = float(np.linalg.norm(n))
         self.n = n / nn if nn > 0 else np.zeros(3)
         self.depth = min(float(depth), self.depth_max)
+        if self.active and self.depth == 0.0:
+            self.n = np.zeros(3)                        # in contact without a depth (a cloth): hold F₀
         if v_max is not None and v_max > 0:
             self.v_max = float(v_max)
         fn = float(self.f0 @ self.n)
