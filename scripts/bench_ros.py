@@ -23,7 +23,8 @@ C. Force at transport speed (issue 9's goals), in one run with the demo's load (
    stroke, 5 mm deep, 1 s cycles; identity mapping) and to a bare rclpy echo node in its own
    process (same QoS, same executor, same transport as probe_node's, same decode/encode/publish:
    the floor of any round trip).
-   Latency of a pose = arrival here of the message stamped with its stamp − its send time:
+   Latency of a pose = arrival here of the message stamped with its stamp − its send time (each
+   of the two sends timed on its own, their order alternating from pose to pose):
    ``latency_p50_ms``/``latency_p99_ms`` for /operator/force_feedback, ``echo_p50_ms``/
    ``echo_p99_ms`` for the echo. ``force_rms_error_rel``: for every pose the simulation applied,
    the feedback rendered for it vs the simulation's force for it (its /probe/pose centre →
@@ -370,7 +371,7 @@ def bench_transport(b: Bench, env, log_dir, seconds, scene, record=True):
     tap = TransportTap(b)
     enc = cdr.pose_stamped_encoder("device")
     phase = {"motion": motions[0], "t0": 0.0}
-    sent = {}
+    sent, sent_echo = {}, {}
 
     def tick(k):
         m, t0 = phase["motion"], phase["t0"]
@@ -378,10 +379,12 @@ def bench_transport(b: Bench, env, log_dir, seconds, scene, record=True):
         ns = time.time_ns()
         st = (ns // 1_000_000_000, ns % 1_000_000_000)
         buf = enc.encode(st, (x, y, z, 0.0, 0.0, 0.0, 1.0))
-        t = time.perf_counter()
-        b.op_pub.publish(buf)
-        tap.echo_pub.publish(buf)
-        sent[ns] = t
+        # each from its own send time; the order alternates so that neither waits for the other
+        pubs = (b.op_pub, tap.echo_pub) if k % 2 == 0 else (tap.echo_pub, b.op_pub)
+        for pub in pubs:
+            t = time.perf_counter()
+            pub.publish(buf)
+            (sent if pub is b.op_pub else sent_echo)[ns] = t
 
     try:
         b.wait(lambda: b.op_pub.get_subscription_count() > 0 and tap.echo_pub.get_subscription_count() > 0
@@ -394,6 +397,7 @@ def bench_transport(b: Bench, env, log_dir, seconds, scene, record=True):
         loop.stop()
         tap.clear()
         sent.clear()
+        sent_echo.clear()
         cpu0 = {p.pid: _cpu_s(p.pid) for p in procs}
         t_start = time.monotonic()
         for m in motions:                                   # each from its start: 2 cycles
@@ -409,7 +413,7 @@ def bench_transport(b: Bench, env, log_dir, seconds, scene, record=True):
             fb, ec, probe, applied, wrench = (dict(tap.fb), dict(tap.echo), dict(tap.probe),
                                               dict(tap.applied), dict(tap.wrench))
         lat = np.array([fb[s][0] - sent[s] for s in sent if s in fb]) * 1e3
-        elat = np.array([ec[s][0] - sent[s] for s in sent if s in ec]) * 1e3
+        elat = np.array([ec[s][0] - sent_echo[s] for s in sent_echo if s in ec]) * 1e3
         # the step that applied a pose: the first application of its centre stamped at or after
         # the pose's stamp (a centre can recur: holds, the stroke starting where the press did)
         by_centre = {}
