@@ -243,15 +243,18 @@ def _set_foot(X, faces, ct_v, cst, t, u, v, w):
 
 
 @njit(cache=True, nogil=True)
-def closed_contact(x, v, X, inv_mass, faces, ct_v, ct_q, flist, cst, c, r, kt, vmax, wacq, dmax,
-                   a_min, l_max, bbox, h):
-    """One substep of the proxy contact on a closed body (see the module docstring).
+def closed_patch(X, faces, ct_v, ct_q, flist, cst, c, r, vmax, wacq, dmax, a_min, l_max, bbox, h):
+    """The proxy's geometry for one substep on a closed body (see the module docstring): the
+    foot, normal and depth (kept in ``cst``) and the Hertz patch, without touching the body.
 
-    x, v (N,3) are updated in place; ``c`` (3,) is the device's tool centre (m), r its radius
-    (m), kt the tool stiffness (N/m, 0 = rigid), vmax (m/s), wacq (1/s), dmax (m) the proxy
-    limits, a_min (m) the least patch radius, l_max the longest rest edge (m), bbox (6,) the rest
-    bounding box, flist (F,) int32 the cached candidate faces. Returns the force (3-tuple, N) the body exerts on the tool in this substep.
+    ``c`` (3,) is the device's tool centre (m), r its radius (m), vmax (m/s), wacq (1/s), dmax
+    (m) the proxy limits, a_min (m) the least patch radius, l_max the longest rest edge (m), bbox
+    (6,) the rest bounding box, flist (F,) int32 the cached candidate faces. Returns
+    ``(nt, target, wsum, touched)``: the patch's nt vertices ``touched[:nt]`` with their
+    unnormalised weights in ``ct_v[:, 4]`` (G_i = ct_v[i, 4]/wsum; the caller zeroes them), and
+    the constraint's target T (m); nt = 0 when the proxy does not press.
     """
+    empty = np.zeros(0, dtype=np.int32)
     cx, cy, cz = c[0], c[1], c[2]
     step = vmax * h
     a_bound = max(math.sqrt(2.0 * r * dmax), a_min)
@@ -260,7 +263,7 @@ def closed_contact(x, v, X, inv_mass, faces, ct_v, ct_q, flist, cst, c, r, kt, v
     if cst[C_ACTIVE] == 0.0:
         if not (bbox[0] - r < cx < bbox[3] + r and bbox[1] - r < cy < bbox[4] + r and bbox[2] - r < cz < bbox[5] + r):
             cst[C_LAST], cst[C_LAST + 1], cst[C_LAST + 2] = cx, cy, cz
-            return 0.0, 0.0, 0.0
+            return 0, 0.0, 1.0, empty
         nf = _face_list(X, faces, flist, cst, cx, cy, cz, r + l_max, margin)
         if nf > 0:
             t, u, w1, w2, d2 = _closest_on_list(X, faces, flist, nf, cx, cy, cz, cx, cy, cz, math.inf)
@@ -275,13 +278,13 @@ def closed_contact(x, v, X, inv_mass, faces, ct_v, ct_q, flist, cst, c, r, kt, v
             t, u, w1, w2, d2 = _closest_on_list(X, faces, flist, faces.shape[0], qx, qy, qz, qx, qy, qz, math.inf)
             cst[C_LIST_N] = -1.0
         if t < 0:
-            return 0.0, 0.0, 0.0
+            return 0, 0.0, 1.0, empty
         _set_foot(X, faces, ct_v, cst, t, u, w1, w2)
         ddev = r - ((cx - cst[C_FOOT]) * cst[C_NORMAL] + (cy - cst[C_FOOT + 1]) * cst[C_NORMAL + 1]
                     + (cz - cst[C_FOOT + 2]) * cst[C_NORMAL + 2])
         if ddev <= 0.0:
             cst[C_LAST], cst[C_LAST + 1], cst[C_LAST + 2] = cx, cy, cz
-            return 0.0, 0.0, 0.0
+            return 0, 0.0, 1.0, empty
         cst[C_ACTIVE] = 1.0
         cst[C_DEPTH] = 0.0
         cst[C_DVEL] = 0.0
@@ -339,7 +342,7 @@ def closed_contact(x, v, X, inv_mass, faces, ct_v, ct_q, flist, cst, c, r, kt, v
     if de <= 0.0:
         if ddev <= 0.0:
             cst[C_ACTIVE] = 0.0
-        return 0.0, 0.0, 0.0
+        return 0, 0.0, 1.0, empty
     # ---- the patch: Hertz-shaped pressure over radius a, lumped to vertices (G, scratch col 4)
     kap = max(kap, -0.5 / r)
     reff = 1.0 / (1.0 / r + kap)
@@ -385,7 +388,26 @@ def closed_contact(x, v, X, inv_mass, faces, ct_v, ct_q, flist, cst, c, r, kt, v
                     nt += 1
                 ct_v[jj, 4] += wq * bb
     if wsum <= 0.0:
+        for k in range(nt):
+            ct_v[touched[k], 4] = 0.0
+        return 0, 0.0, 1.0, empty
+    return nt, target, wsum, touched
+
+
+@njit(cache=True, nogil=True)
+def closed_contact(x, v, X, inv_mass, faces, ct_v, ct_q, flist, cst, c, r, kt, vmax, wacq, dmax,
+                   a_min, l_max, bbox, h):
+    """One substep of the proxy contact on a closed body (see the module docstring).
+
+    x, v (N,3) are updated in place; kt is the tool stiffness (N/m, 0 = rigid); the other
+    arguments are :func:`closed_patch`'s. Returns the force (3-tuple, N) the body exerts on the
+    tool in this substep.
+    """
+    nt, target, wsum, touched = closed_patch(X, faces, ct_v, ct_q, flist, cst, c, r, vmax, wacq, dmax,
+                                             a_min, l_max, bbox, h)
+    if nt == 0:
         return 0.0, 0.0, 0.0
+    nx, ny, nz = cst[C_NORMAL], cst[C_NORMAL + 1], cst[C_NORMAL + 2]
     # ---- constraint projection
     un = 0.0
     wm = 0.0

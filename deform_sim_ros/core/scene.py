@@ -109,6 +109,24 @@ class Model:
     spring_damping: float = 0.0  # N·s/m
     layers: int | None = None    # FEM on an icosphere: tetrahedral shells (None: tetmesh's default)
     rotation: str = "polar"      # corotational_fem: element rotation, polar (exact) or qr (SOFA "large")
+    reduction: "Reduction | None" = None   # navier_fd / linear_fem: reduced (modal) model (core/reduced.py)
+
+
+@dataclass(frozen=True)
+class Reduction:
+    """``model.reduction``: the lowest ``modes`` vibration modes of the anchored body, or as many
+    as ``tolerance`` asks for (modes with ω < 2π·bandwidth_hz/√tolerance: the omitted ones answer
+    a load of bandwidth f quasi-statically within (2πf/ω)² ≤ tolerance), plus a static correction
+    at the probe (:mod:`.reduced`)."""
+
+    type: str = "modal"
+    modes: int | None = None
+    tolerance: float | None = None
+    bandwidth_hz: float = 10.0
+    max_modes: int = 400
+
+
+REDUCED_MODELS = ("navier_fd", "linear_fem")
 
 
 @dataclass(frozen=True)
@@ -298,8 +316,14 @@ def _model(d) -> Model:
                      particle_mass=_num(d, "particle_mass", "model", required=True, lo=0, lo_open=True),
                      stiffness=k, shear_stiffness=_num(d, "shear_stiffness", "model", k, lo=0),
                      spring_damping=_num(d, "spring_damping", "model", 0.0, lo=0))
+    if "reduction" in d and kind not in REDUCED_MODELS:
+        why = (" (a co-rotational body's modes turn with its elements; modal warping, Choi & Ko 2005, would "
+               "rotate them by a per-vertex rotation and lose the exact modal integration and the exact "
+               "static correction at the probe: not provided, see README \"Reduced models\")"
+               if kind == "corotational_fem" else " (a mass-spring body is not linear)")
+        raise SceneError("model.reduction", d["reduction"], f"a reduction only for a linear model: one of {list(REDUCED_MODELS)}{why}")
     fem = kind in ("linear_fem", "corotational_fem")
-    allowed = {"type", "young", "poisson", "lame_lambda", "lame_mu", "density", "damping"}
+    allowed = {"type", "young", "poisson", "lame_lambda", "lame_mu", "density", "damping", "reduction"}
     _keys(d, "model", allowed | ({"layers"} if fem else {"thickness"}) | ({"rotation"} if kind == "corotational_fem" else set()))
     if "young" in d or "poisson" in d:
         if "lame_lambda" in d or "lame_mu" in d:
@@ -317,7 +341,22 @@ def _model(d) -> Model:
                  density=_num(d, "density", "model", 1000.0, lo=0, lo_open=True),
                  thickness=_num(d, "thickness", "model", 0.002, lo=0, lo_open=True),
                  layers=_int(d, "layers", "model", None, 1, 64) if fem else None,
-                 rotation=_choice(d, "rotation", "model", "polar", ("polar", "qr")))
+                 rotation=_choice(d, "rotation", "model", "polar", ("polar", "qr")),
+                 reduction=_reduction(d["reduction"]) if "reduction" in d else None)
+
+
+def _reduction(d) -> Reduction:
+    w = "model.reduction"
+    if not isinstance(d, dict):
+        raise SceneError(w, d, "a mapping such as {type: modal, modes: 100} or {type: modal, tolerance: 0.1}")
+    _keys(d, w, {"type", "modes", "tolerance", "bandwidth_hz", "max_modes"})
+    kind = _choice(d, "type", w, None, ("modal",), required=True)
+    if ("modes" in d) == ("tolerance" in d):
+        raise SceneError(w, d, "exactly one of modes (a count) or tolerance (the count chosen from it)")
+    max_modes = _int(d, "max_modes", w, 400, 1, 5000)
+    return Reduction(kind, modes=_int(d, "modes", w, None, 1, 5000),
+                     tolerance=_num(d, "tolerance", w, None, lo=0, hi=1, lo_open=True, hi_open=True),
+                     bandwidth_hz=_num(d, "bandwidth_hz", w, 10.0, lo=0, lo_open=True), max_modes=max_modes)
 
 
 def _forces(items) -> Forces:

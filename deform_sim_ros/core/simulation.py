@@ -46,6 +46,8 @@ class State:
     steps: int         # steps taken since rest
     probe: np.ndarray  # (3,) N, last probe force
     contact: np.ndarray = None   # (C_SIZE,) the probe proxy's state (core/contact.py)
+    modal: np.ndarray = None     # reduced models: (2,R) modal coordinates z, ż (core/reduced.py)
+    patch: object = None         # reduced models: the last step's patch load (immutable), or None
 
     def __post_init__(self):
         if self.contact is None:
@@ -54,7 +56,8 @@ class State:
             self.contact[C_LAST] = np.nan
 
     def copy(self) -> "State":
-        return State(self.x.copy(), self.v.copy(), self.steps, self.probe.copy(), self.contact.copy())
+        return State(self.x.copy(), self.v.copy(), self.steps, self.probe.copy(), self.contact.copy(),
+                     None if self.modal is None else self.modal.copy(), self.patch)
 
     @staticmethod
     def packed(x, v, probe_out) -> "State":
@@ -71,6 +74,9 @@ class State:
         np.copyto(self.v, other.v)
         np.copyto(self.probe, other.probe)
         np.copyto(self.contact, other.contact)
+        if self.modal is not None and other.modal is not None:
+            np.copyto(self.modal, other.modal)
+        self.patch = other.patch
         self.steps = other.steps
 
 
@@ -85,6 +91,13 @@ def _vertex_areas(x, faces, n=None):
 
 class Simulation:
     """A body from a scene, stepped with the scene's integrator. See docs/architecture.md."""
+
+    def __new__(cls, scene=None, *args, **kwargs):
+        """A scene with ``model.reduction`` builds a :class:`.reduced.ReducedSimulation`."""
+        if cls is Simulation and scene is not None and load_scene(scene).model.reduction is not None:
+            from .reduced import ReducedSimulation
+            cls = ReducedSimulation
+        return super().__new__(cls)
 
     def __init__(self, scene):
         scene = load_scene(scene)
