@@ -8,6 +8,10 @@
     deform-sim bench --fidelity [--quick] [--models M ...] [--levels L ...]
                                                        model error vs continuum references (Hertz,
                                                        Lamb, rigid rotation, probe location) and cost
+    deform-sim bench --reduced [--quick] [--levels L ...]
+                                                       reduced (modal) models against their full
+                                                       models: probe force / displacement error,
+                                                       cost per step, precompute and cache load
 
 Writes CSV, Markdown and PNG files into ``--out`` (default ``bench_out/``) and prints the Markdown
 tables. Also ``python -m deform_sim_ros.bench.cli ...``.
@@ -171,8 +175,27 @@ def run_fidelity(args, out: Path) -> None:
     _say((out / "fidelity.md").read_text())
 
 
+def run_reduced(args, out: Path) -> None:
+    from . import plots, reduced
+
+    t0 = time.monotonic()
+    rows = reduced.run_reduced(quick=args.quick, progress=not args.no_progress, levels=args.levels)
+    cols = list(reduced.COLUMNS) + list(reduced.EXTRA)
+    report.write_csv([{k: r[k] for k in cols} for r in rows], out / "reduced.csv")
+    md = ["# deform-sim bench --reduced\n",
+          f"`deform-sim bench --reduced{' --quick' if args.quick else ''}`: {len(rows)} rows in "
+          f"{time.monotonic() - t0:.0f} s. Navier FD sphere (r = 0.1 m, E = 40 kPa, c = 5/s, pinned below z = −0.08 m), "
+          "probe r = 0.01 m pressed 3 mm at the top, held, stroked 0.2 rad along the surface, held "
+          "(bench/reduced.py). modes 0 = the full model, measured in the same run. Costs: CPU µs of one "
+          "step(1) (median, mean, max); errors: relative RMS against the full model.\n",
+          report.markdown_table(rows, [(k, k) for k in cols], digits=4)]
+    (out / "reduced.md").write_text("\n".join(md))
+    plots.reduced_pareto_plot(rows, out / "bench_reduced_pareto.png")
+    _say((out / "reduced.md").read_text())
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("mode", nargs="?", default="sweep", choices=("sweep", "stability", "speed", "components", "fidelity", "all"),
+    p.add_argument("mode", nargs="?", default="sweep", choices=("sweep", "stability", "speed", "components", "fidelity", "reduced", "all"),
                    help="what to run (default sweep); the flags below do the same")
     p.add_argument("--quick", action="store_true", help="small version (the sweep finishes within a minute)")
     p.add_argument("--stability", action="store_true", help="largest stable dt vs stiffness per integrator")
@@ -180,10 +203,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--components", action="store_true", help="per-component cost per step")
     p.add_argument("--fidelity", action="store_true",
                    help="model error against Hertz, Lamb, rigid rotation and probe location, with cost per step")
+    p.add_argument("--reduced", action="store_true",
+                   help="reduced (modal) models against their full models: error, cost, precompute")
     p.add_argument("--models", nargs="+", metavar="MODEL",
                    help="--fidelity: model types (default navier_fd linear_fem corotational_fem)")
     p.add_argument("--levels", nargs="+", type=int, metavar="L",
-                   help="--fidelity: icosphere levels (default 2 3 4 5; --quick: 2 3)")
+                   help="--fidelity: icosphere levels (default 2 3 4 5; --quick: 2 3); --reduced: levels (default 4 6)")
     p.add_argument("--all", action="store_true", help="sweep, stability, speed and components")
     p.add_argument("--out", default="bench_out", help="output directory (default bench_out/)")
     p.add_argument("--budget", type=float, default=900.0, help="sweep time budget, s (points past it are skipped)")
@@ -198,11 +223,11 @@ def run(args) -> int:
     if args.all or args.mode == "all":
         todo = ["sweep", "stability", "speed", "components"]
     else:
-        todo = [m for m in ("stability", "speed", "components", "fidelity") if getattr(args, m)]
+        todo = [m for m in ("stability", "speed", "components", "fidelity", "reduced") if getattr(args, m)]
         if not todo:
             todo = [args.mode]
     fns = {"sweep": run_sweep, "stability": run_stability, "speed": run_speed, "components": run_components,
-           "fidelity": run_fidelity}
+           "fidelity": run_fidelity, "reduced": run_reduced}
     for m in todo:
         fns[m](args, out)
     _say(f"wrote {out}/")

@@ -6,23 +6,20 @@ A linear body (the paper's Navier FD, linear FEM), anchored DOFs removed, obeys
 
 with u the displacement (m), M the lumped mass (kg), c the mass-proportional damping (1/s), S = −K
 the stiffness (N/m; K = ∂f/∂x of the model, :meth:`Simulation.linear_stiffness`) and f the probe's
-load (N). ``model.reduction: {type: modal, modes: R}`` keeps R vectors Φ (3n×R, ΦᵀMΦ = I): the
-lowest modes of the symmetric part S_s = (S + Sᵀ)/2, S_s φ = ω² M φ, from ARPACK in shift-invert
-mode (``scipy.sparse.linalg.eigsh``, σ = 0, OPinv a sparse LU of S_s under a geometric nested-
-dissection ordering). The body is the Galerkin projection onto span Φ: S_r = Φᵀ S Φ (R×R), which is
-diagonal for a symmetric S (FEM) and nearly so for the Navier stencil (its weights are not
-symmetric, ‖S − Sᵀ‖/‖S‖ ≈ 0.5 % on the level-6 sphere); S_r = V Λ V⁻¹ gives modal coordinates z
-(u = U z, U = Φ V) driven by the loads Lᵀ f (L = Φ V⁻ᵀ):
+load (N). ``model.reduction: {type: modal, modes: R}`` keeps the R lowest modes. The Navier
+stencil's S is not symmetric (its weights are V_i·2/(Σ_j l_ij·l_ij)), but diag(s)·S is, for the
+per-vertex s_i ∝ Σ_j l_ij / V_i (:func:`symmetrizer` finds s from S and checks it; FEM: s = 1), so
+S φ = λ M φ is the symmetric-definite problem S_s φ = λ D φ, S_s = diag(s)·S, D = s ⊙ M: ARPACK in
+shift-invert mode (``scipy.sparse.linalg.eigsh``, σ = 0, OPinv a sparse LU of S_s under a geometric
+nested-dissection ordering) gives exact modes of the full model, ΦᵀDΦ = I. With u = Φ z and the
+loads scaled by s (L = s ⊙ Φ),
 
     z̈_m + c ż_m + λ_m z_m = L_mᵀ f                                        (1)
 
-integrated exactly between contact impulses: [z, ż](t+dt) = E_m [z, ż](t), E_m =
-exp(dt [[0, 1], [−λ_m, −c]]) — unconditionally stable at any dt and any R (the exact integration
-of modal superposition, e.g. Hughes, *The Finite Element Method*, §9.3). The probe's load acts as
-the full model's does (:mod:`.contact`: a Position-Based-Dynamics projection after the free
-update, i.e. an impulse F·dt at the end of the step, ż += dt·Lᵀf, z += dt²·Lᵀf), so that the
-proxy's constraint holds at every step's end without the ±1 oscillation a load held constant over
-the step would start (a dead-beat position target reached with end velocity twice the mean).
+integrated exactly over each step for a load held constant over it: [z, ż](t+dt) =
+E_m [z − p/λ_m, ż] + [p/λ_m, 0], E_m = exp(dt [[0, 1], [−λ_m, −c]]), p = L_mᵀ f — unconditionally
+stable at any dt and any R (the exact integration of modal superposition, e.g. Hughes, *The
+Finite Element Method*, §9.3).
 
 **Contact: modes plus static correction (Maddox 1975's mode-acceleration / modal-truncation
 augmentation; the Green's-function capacitance idea of James & Pai 1999, ArtDefo).** The probe is
@@ -31,25 +28,30 @@ Hertz patch weights G_i (Σ G_i = 1) and the constraint's target T of the full m
 C = Σ G_i (X_i − x_i)·n − T ≥ 0. The load is f = −F w, w = Σ_i G_i n e_i (F ≥ 0, N, the force on
 the tool). The omitted modes answer quasi-statically through the residual flexibility
 
-    G_res = S⁻¹ − U Λ⁻¹ Lᵀ                                                  (m/N)
+    G_res = S⁻¹ − Φ Λ⁻¹ Lᵀ = (S_s⁻¹ − Φ Λ⁻¹ Φᵀ) diag(s)  ⪰ 0 in the D-inner product   (m/N)
 
-so the patch displacement at the end of a step is u_P = U_P z + G_res,P f. The step solves the
-scalar complementarity exactly: with z_f the free (F = 0) update,
+so the patch displacement at the end of a step is u_P = Φ_P z + G_res,P f. The step solves the
+scalar complementarity: with z_f the free (F = 0) update and β_m = (1 − E_m,00)/λ_m the
+response of mode m to a unit constant load over dt (g_step = Σ_m (wᵀΦ_m) β_m (L_mᵀw), m/N),
 
-    F = max(0, (T − (−wᵀ U z_f)) / (dt² wᵀ U Lᵀ w + wᵀ G_res w + 1/k_t))          (N)
+    F = max(0, (T − (−wᵀ Φ z_f)) / (κ g_step + wᵀ G_res w + 1/k_t))            (N)
 
-(dt² wᵀULᵀw is the impulse's compliance, dt² wᵀM⁻¹w with all modes: the full model's PBD step);
-
-1/k_t only for a compliant tool. At rest this is the full model's static force exactly: with
-the residual term the compliance is wᵀ S⁻¹ w whatever R. The columns of S⁻¹ for the patch's
-vertices come from a sparse LU of S (factorised on first contact), three per vertex, computed when
+The residual acts as a massless spring 1/(wᵀG_res w) between the tool and the modal body (the
+mode-acceleration picture); the solve is implicit in it, so any R is stable. κ = 1 would reach
+the target exactly at each step's end, but where G_res is small (R near the full count) that is a
+dead-beat target on an inertia under a held load, whose discrete poles are 0 and −1 (a ±F
+oscillation at 500 Hz); κ = :data:`STEP_COMPLIANCE` = 2 puts them at |0.71| and changes the held
+force by (κ − 1)·g_step/(total compliance), ≈ 0.2 % on the level-2 sphere. 1/k_t only for a compliant tool. At rest the modal static
+compliance plus the residual is wᵀ S⁻¹ w whatever R: the full model's held force. The columns of S⁻¹ for the patch's
+vertices come from the same sparse LU of S_s (refactorised on first contact after a start from
+the cache), three per vertex, computed when
 the patch first reaches a vertex and kept (rows within the largest patch's diameter) for the rest
 of the run.
 
-Positions are reconstructed (x = X + U z + G_res f) only when asked for (mesh publish, snapshots,
+Positions are reconstructed (x = X + Φ z + G_res f) only when asked for (mesh publish, snapshots,
 energy): :attr:`ReducedSimulation.positions`.
 
-The precomputation (Φ, V, Λ) is cached on disk, in ``$DEFORM_SIM_CACHE`` or
+The precomputation (Φ, Λ, s, ΦᵀMΦ, ΦᵀSΦ) is cached on disk, in ``$DEFORM_SIM_CACHE`` or
 ``$XDG_CACHE_HOME/deform_sim_ros`` or ``~/.cache/deform_sim_ros``, keyed by a SHA-256 of what
 determines it: S, M, the anchored DOFs, the reduction's settings and :data:`CODE_VERSION`.
 """
@@ -68,6 +70,7 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from numba import njit
+from scipy.sparse import csgraph
 from scipy.spatial import cKDTree
 
 from . import kernels as kn
@@ -75,7 +78,10 @@ from .contact import C_ACTIVE, C_NORMAL, closed_patch
 from .errors import SceneError
 from .simulation import Simulation
 
-CODE_VERSION = "reduced-1"
+CODE_VERSION = "reduced-2"
+STEP_COMPLIANCE = 2.0   # κ: the contact solve's weight on the modes' one-step compliance (see above)
+RESIDUAL_SAVE_EVERY_S = 5.0   # at most this often, the residual columns are written to the cache
+EIG_TOL = 1e-8          # ARPACK relative tolerance (the Galerkin projection absorbs the rest)
 ND_LEAF = 96            # vertices per nested-dissection leaf
 PROGRESS_ABOVE = 20000  # show a progress bar for the eigensolve above this many DOFs
 
@@ -143,14 +149,18 @@ class SparseFactor:
 # ----------------------------------------------------------------------------- modal basis
 @dataclass
 class ModalBasis:
-    """The precomputation: M-orthonormal Φ (nf×R) of S_s, and S_r = Φᵀ S Φ = V Λ V⁻¹."""
+    """The precomputation: modes Φ (nf×R) of S_s φ = λ D φ, ΦᵀDΦ = I (S_s = diag(s)·S, D = s⊙M)."""
 
     phi: np.ndarray
-    lam: np.ndarray          # (R,) eigenvalues of S_r, 1/s² (ω_m²)
-    V: np.ndarray            # (R,R)
-    precompute_s: float
+    lam: np.ndarray          # (R,) ω_m², 1/s²
+    scale: np.ndarray        # (nf,) s: diag(s)·S symmetric
+    Mr: np.ndarray           # (R,R) ΦᵀMΦ (kinetic energy)
+    Kr: np.ndarray           # (R,R) ΦᵀSΦ (elastic energy)
+    precompute_s: float      # wall-clock s of the eigensolve (when computed; the cached value when loaded)
     from_cache: bool
     key: str
+    precompute_cpu_s: float = math.nan
+    load_s: float = 0.0
 
     @property
     def omega(self) -> np.ndarray:
@@ -164,7 +174,7 @@ def content_key(S: sp.spmatrix, M: np.ndarray, free: np.ndarray, red) -> str:
     h = hashlib.sha256(CODE_VERSION.encode())
     for a in (S.indptr, S.indices, S.data, np.asarray(M, np.float64), np.asarray(free, np.bool_)):
         h.update(np.ascontiguousarray(a).tobytes())
-    h.update(repr((red.type, red.modes, red.tolerance, red.bandwidth_hz, red.max_modes)).encode())
+    h.update(repr((red.type, red.modes, red.tolerance, red.bandwidth_hz, red.max_modes, EIG_TOL, ND_LEAF)).encode())
     return h.hexdigest()
 
 
@@ -183,7 +193,7 @@ def _eigs(S_sym, M, k, factor, progress):
     from deform_sim_ros.bench.progress import Progress
 
     n = S_sym.shape[0]
-    k = min(k, n - 2) if n > 3 else n
+    k = min(k, n)
     if n <= 600 or k >= n - 2:                       # small: dense generalised eigenproblem
         w, Phi = sla.eigh(S_sym.toarray(), np.diag(M))
         return w[:k], Phi[:, :k]
@@ -192,61 +202,94 @@ def _eigs(S_sym, M, k, factor, progress):
     with Progress(3 * ncv, f"modal precompute: {k} modes of {n} DOFs", enabled=show) as bar:
         op = _CountingSolve(factor, bar if show else None)
         OPinv = spla.LinearOperator((n, n), matvec=op, dtype=np.float64)
-        w, Phi = spla.eigsh(S_sym, k=k, M=sp.diags(M).tocsc(), sigma=0.0, which="LM", OPinv=OPinv, ncv=ncv, tol=1e-10)
+        w, Phi = spla.eigsh(S_sym, k=k, M=sp.diags(M).tocsc(), sigma=0.0, which="LM", OPinv=OPinv, ncv=ncv, tol=EIG_TOL)
     order = np.argsort(w)
     return w[order], Phi[:, order]
+
+
+def symmetrizer(S: sp.spmatrix) -> np.ndarray | None:
+    """Per-DOF s > 0 with diag(s)·S symmetric (vertex-wise, 3 DOFs each), or None when there is
+    none. FEM: s = 1. The paper's Navier stencil: s_i ∝ Σ_j l_ij / V_i (its weights are
+    V_i·2/(Σ_j l_ij·l_ij), so diag(s)·S has the symmetric weights 1/l_ij), found here from S itself:
+    s_i/s_j = ‖S_ji‖/‖S_ij‖ along a breadth-first tree of the vertex graph, then checked."""
+    S = sp.csr_matrix(S)
+    coo = S.tocoo()
+    nv = S.shape[0] // 3
+    off = coo.row // 3 != coo.col // 3
+    Bn = sp.csr_matrix((coo.data[off] ** 2, (coo.row[off] // 3, coo.col[off] // 3)), shape=(nv, nv))
+    Bn.sum_duplicates()
+    logs = np.full(nv, np.nan)
+    for root in range(nv):
+        if not np.isnan(logs[root]):
+            continue
+        order, pred = csgraph.breadth_first_order(Bn, root, directed=False, return_predecessors=True)
+        logs[root] = 0.0
+        for v in order[1:]:
+            p = pred[v]
+            a, b = Bn[p, v], Bn[v, p]                      # ‖S_pv‖², ‖S_vp‖²
+            if a <= 0 or b <= 0:
+                return None
+            logs[v] = logs[p] + 0.5 * math.log(a / b)
+    sv = np.exp(logs - np.mean(logs))
+    s = np.repeat(sv, 3)
+    A = sp.diags(s) @ S
+    if spla.norm(A - A.T) > 1e-9 * spla.norm(A):
+        return None
+    return s
 
 
 def modal_basis(S: sp.spmatrix, M: np.ndarray, free: np.ndarray, points: np.ndarray, red,
                 progress: bool = True, use_cache: bool = True) -> tuple[ModalBasis, SparseFactor | None]:
     """The precomputation for ``red`` (a :class:`.scene.Reduction`), from the disk cache when it
-    holds it. Returns (basis, the LU of S_s when it was computed here, else None)."""
+    holds it. Returns (basis, the LU of S_s = diag(s)·S when it was computed here, else None)."""
     key = content_key(S, M, free, red)
     path = cache_dir() / f"modal-{key[:32]}.npz"
     if use_cache and path.exists():
         try:
             t0 = time.perf_counter()
             with np.load(path) as z:
-                basis = ModalBasis(z["phi"], z["lam"], z["V"], float(z["precompute_s"]), True, key)
+                basis = ModalBasis(z["phi"], z["lam"], z["scale"], z["Mr"], z["Kr"], float(z["precompute_s"]), True, key,
+                                   precompute_cpu_s=float(z["precompute_cpu_s"]))
             basis.load_s = time.perf_counter() - t0
             return basis, None
         except (OSError, KeyError, ValueError):
             pass                                       # unreadable: recompute and overwrite
     t0 = time.perf_counter()
+    c0 = time.process_time()
     S = sp.csr_matrix(S)
-    S_sym = ((S + S.T) * 0.5).tocsr()
-    factor = SparseFactor(S_sym, points)
+    scale = symmetrizer(S)
+    if scale is None:
+        raise SceneError("model.reduction", red, "a model whose stiffness a diagonal scaling makes symmetric "
+                                                  "(navier_fd, linear_fem); this one has none")
+    Ss = (sp.diags(scale) @ S).tocsr()
+    Ss = ((Ss + Ss.T) * 0.5).tocsr()
+    D = scale * M
+    factor = SparseFactor(Ss, points)
     if red.modes is not None:
-        w, Phi = _eigs(S_sym, M, red.modes, factor, progress)
+        w, Phi = _eigs(Ss, D, red.modes, factor, progress)
     else:
         w_cut = (2.0 * math.pi * red.bandwidth_hz) ** 2 / red.tolerance
         k = min(64, red.max_modes)
         while True:
-            w, Phi = _eigs(S_sym, M, k, factor, progress)
-            if w[-1] >= w_cut or k >= red.max_modes or k >= S.shape[0] - 2:
+            w, Phi = _eigs(Ss, D, k, factor, progress)
+            if w[-1] >= w_cut or k >= red.max_modes or k >= S.shape[0]:
                 break
             k = min(2 * k, red.max_modes)
         keep = max(1, int(np.count_nonzero(w < w_cut)))
         w, Phi = w[:keep], Phi[:, :keep]
-    # Galerkin projection of the true (possibly non-symmetric) S, diagonalised
-    Sr = Phi.T @ (S @ Phi)
-    if np.allclose(Sr, Sr.T, rtol=0, atol=1e-12 * np.max(np.abs(Sr))):
-        lam, V = np.linalg.eigh(0.5 * (Sr + Sr.T))
-    else:
-        lam_c, V_c = np.linalg.eig(Sr)
-        if np.max(np.abs(lam_c.imag)) > 1e-8 * np.max(np.abs(lam_c.real)):
-            raise SceneError("model.reduction", red, "a body whose reduced stiffness has real eigenvalues "
-                                                      f"(got |Im λ| up to {np.max(np.abs(lam_c.imag)):.3g})")
-        order = np.argsort(lam_c.real)
-        lam, V = lam_c.real[order], np.real(V_c[:, order])
-    if np.any(lam <= 0):
+    if np.any(w <= 0):
         raise SceneError("model.reduction", red, "an anchored body (a mode with ω² ≤ 0 was found: pin it)")
-    basis = ModalBasis(np.ascontiguousarray(Phi), lam, V, time.perf_counter() - t0, False, key)
+    Phi = np.ascontiguousarray(Phi)
+    Mr = Phi.T @ (M[:, None] * Phi)
+    Kr = Phi.T @ (S @ Phi)
+    basis = ModalBasis(Phi, w, scale, Mr, Kr, time.perf_counter() - t0, False, key,
+                       precompute_cpu_s=time.process_time() - c0)
     if use_cache:
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
             tmp = path.with_suffix(".tmp.npz")
-            np.savez(tmp, phi=basis.phi, lam=basis.lam, V=basis.V, precompute_s=basis.precompute_s)
+            np.savez(tmp, phi=basis.phi, lam=basis.lam, scale=scale, Mr=Mr, Kr=Kr, precompute_s=basis.precompute_s,
+                     precompute_cpu_s=basis.precompute_cpu_s)
             os.replace(tmp, path)
         except OSError as exc:
             print(f"deform_sim_ros: modal cache not written ({exc})", file=sys.stderr)
@@ -336,12 +379,10 @@ class ReducedSimulation(Simulation):
         self._pts = pts
         b = self.basis
         R = len(b.lam)
-        U = b.phi @ b.V
-        L = b.phi @ np.linalg.inv(b.V).T
         self._U3 = np.zeros((n, 3, R))
-        self._U3[self._free_v] = U.reshape(-1, 3, R)
+        self._U3[self._free_v] = b.phi.reshape(-1, 3, R)
         self._L3 = np.zeros((n, 3, R))
-        self._L3[self._free_v] = L.reshape(-1, 3, R)
+        self._L3[self._free_v] = (b.scale[:, None] * b.phi).reshape(-1, 3, R)
         self._U3.setflags(write=False)
         self._L3.setflags(write=False)
         self.n_modes = R
@@ -349,7 +390,7 @@ class ReducedSimulation(Simulation):
         self.omega_max = float(np.sqrt(b.lam[-1]))
         self.omega_elastic = self.omega_max
         # residual columns (filled on demand)
-        self._factor = self._factor_sym if self._model.symmetric else None
+        self._factor = self._factor_sym          # of S_s = diag(s)·S: S⁻¹ b = S_s⁻¹ (s ⊙ b)
         self._res_start = -np.ones(n, dtype=np.int64)
         self._res_len = np.zeros(n, dtype=np.int64)
         self._res_rows = np.zeros(0, dtype=np.int64)
@@ -357,13 +398,19 @@ class ReducedSimulation(Simulation):
         self._res_used = 0
         self._wpos = np.zeros(n)
         self.residual_columns = 0
+        self.residual_columns_loaded = 0
         self.residual_solve_s = 0.0
         a_bound = max(math.sqrt(2.0 * self._prm[kn.P_PR] * self._prm[kn.P_DEPTH_MAX]), self._prm[kn.P_AMIN])
         self._keep_radius = 2.0 * (a_bound + 2.0 * self._prm[kn.P_LREST])
         self._tree = cKDTree(self._X[:self.n_surface])
+        self._res_path = cache_dir() / f"residual-{b.key[:32]}-{self._keep_radius:.6e}.npz"
+        self._res_saved_at = time.monotonic()
+        self._res_saved_n = 0
+        if use_cache:
+            self._load_residual_cache()
         # the modal state lives in the State (snapshots, restore and get_state carry it)
         for st in (self._state, self._rest_state):
-            st.modal = np.zeros((3, R + 1))   # rows z, ż (R) and [last constraint target, active]
+            st.modal = np.zeros((2, R))
             st.patch = None
         self._good = self._state.copy()
         self._x_step = -1
@@ -406,14 +453,16 @@ class ReducedSimulation(Simulation):
         if not need:
             return
         t0 = time.perf_counter()
+        sc = self.basis.scale
         if self._factor is None:
-            self._factor = SparseFactor(self._S, self._pts)
+            Ss = (sp.diags(sc) @ self._S).tocsr()
+            self._factor = SparseFactor((Ss + Ss.T) * 0.5, self._pts)
         nf = self._S.shape[0]
         B = np.zeros((nf, 3 * len(need)))
         for k, j in enumerate(need):
             d = 3 * self._dof_of_vertex[j]
-            B[d:d + 3, 3 * k:3 * k + 3] = np.eye(3)
-        X = self._factor.solve(B)
+            B[d:d + 3, 3 * k:3 * k + 3] = np.diag(sc[d:d + 3])
+        X = self._factor.solve(B)                                   # columns of S⁻¹
         inv_lam = 1.0 / self.basis.lam
         Xs = self._X[:self.n_surface]
         for k, j in enumerate(need):
@@ -426,6 +475,39 @@ class ReducedSimulation(Simulation):
             self._append_column(j, rows, blk)
         self.residual_columns += len(need)
         self.residual_solve_s += time.perf_counter() - t0
+        if time.monotonic() - self._res_saved_at > RESIDUAL_SAVE_EVERY_S:
+            self.save_residual_cache()
+
+    def _load_residual_cache(self):
+        try:
+            with np.load(self._res_path) as z:
+                start, length, rows, blk = z["start"], z["length"], z["rows"], z["blk"]
+        except (OSError, KeyError, ValueError):
+            return
+        if start.shape != self._res_start.shape:
+            return
+        self._res_start, self._res_len = start.astype(np.int64), length.astype(np.int64)
+        self._res_rows, self._res_blk = rows.astype(np.int64), blk
+        self._res_used = len(rows)
+        self.residual_columns_loaded = int(np.count_nonzero(start >= 0))
+        self._res_saved_n = self.residual_columns_loaded
+
+    def save_residual_cache(self) -> None:
+        """Write the residual columns computed so far next to the modes (a later run that touches
+        the same vertices needs no LU solve for them)."""
+        if not self._use_cache or int(np.count_nonzero(self._res_start >= 0)) == self._res_saved_n:
+            return
+        u = self._res_used
+        try:
+            self._res_path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = self._res_path.with_suffix(".tmp.npz")
+            np.savez(tmp, start=self._res_start, length=self._res_len, rows=self._res_rows[:u], blk=self._res_blk[:u])
+            os.replace(tmp, self._res_path)
+        except OSError as exc:
+            print(f"deform_sim_ros: residual cache not written ({exc})", file=sys.stderr)
+            return
+        self._res_saved_n = int(np.count_nonzero(self._res_start >= 0))
+        self._res_saved_at = time.monotonic()
 
     def _append_column(self, j, rows, blk):
         m = len(rows)
@@ -446,9 +528,9 @@ class ReducedSimulation(Simulation):
     # ------------------------------------------------------------------ stepping
     def _advance(self, n):
         st = self._state
-        z, zd = st.modal[0, :-1], st.modal[1, :-1]
+        z, zd = st.modal[0], st.modal[1]
         T = self._trans
-        e00, e01, e10, e11 = T[:, 0], T[:, 1], T[:, 2], T[:, 3]
+        e00, e01, e10, e11, beta, betad = T[:, 0], T[:, 1], T[:, 2], T[:, 3], T[:, 4], T[:, 5]
         prm, flg, cst = self._prm, self._flg, st.contact
         kt = prm[kn.P_KT]
         for _ in range(n):
@@ -472,35 +554,18 @@ class ReducedSimulation(Simulation):
                     un_free = -float(a_u @ zf)
                     if un_free < target:
                         self._ensure_columns(idx)
-                        c_uu = float(a_u @ a_l)
+                        g_step = float(np.sum(a_u * beta * a_l))
                         g_res = residual_compliance(idx, G, nrm, self._res_start, self._res_len, self._res_rows,
                                                     self._res_blk, self._wpos)
-                        # S⁻¹ − Φ S_r⁻¹ Φᵀ ⪰ 0 for a symmetric S; the Navier stencil's slight asymmetry
-                        # can leave a basis that spans nearly everything a few 1e-3 below zero
-                        g_res = max(g_res, 0.0)
+                        g_res = max(g_res, 0.0)                   # ≥ 0 but for round-off
                         if kt > 0.0:
                             g_res += 1.0 / kt
-                        # velocity condition: the patch moves as the constraint did (PBD's v = Δx/h)
-                        rate = (target - st.modal[2, 0]) / self.h if st.modal[2, 1] else 0.0
-                        vn_free = -float(a_u @ zdf)
-                        force = max((rate - vn_free) / (self.h * c_uu), 0.0) if c_uu > 0.0 else 0.0
-                        # position condition: the constraint holds at the step's end (a projection
-                        # that moves no momentum; either way while the tool pushes, else only inward)
-                        shift = (target - un_free - force * g_res) / c_uu if c_uu > 0.0 else 0.0
-                        if force <= 0.0:
-                            shift = max(shift, 0.0)
-                        zdf -= (self.h * force) * a_l
-                        zf -= shift * a_l
-                        if force > 0.0:
-                            patch = (idx, -force * wn)
-                        st.modal[2, 0] = target
-                        st.modal[2, 1] = 1.0
-                    else:
-                        st.modal[2, 1] = 0.0
-                else:
-                    st.modal[2, 1] = 0.0
+                        force = (target - un_free) / (STEP_COMPLIANCE * g_step + g_res)
+                        p = -force * a_l                          # modal load, N
+                        zf += beta * p
+                        zdf += betad * p
+                        patch = (idx, -force * wn, 0.5 * force * force * g_res)
             else:
-                st.modal[2, 1] = 0.0
                 cst[C_ACTIVE] = 0.0
                 cst[kn.C_LIST_N] = -1.0
                 cst[kn.C_LAST] = math.nan
@@ -516,13 +581,28 @@ class ReducedSimulation(Simulation):
         st.steps += n
         self._since_snapshot += n
 
+    def set_displacement(self, u, v=None) -> None:
+        """Start from displacement ``u`` (N,3) m and velocity ``v`` (N,3) m/s projected onto the
+        modes (z = Φᵀ D u: exact for a field in their span), probe contact cleared."""
+        free = self._free_v
+        m = self.basis.scale * np.repeat(self._mass[free], 3)          # D = s ⊙ M
+        st = self._state
+        for row, f in ((0, u), (1, v)):
+            f = np.zeros_like(self._X) if f is None else np.asarray(f, dtype=np.float64)
+            if f.shape != self._X.shape or not np.all(np.isfinite(f)):
+                raise ValueError(f"displacement: got shape {f.shape}; allowed: finite (N,3) = {self._X.shape}")
+            st.modal[row] = self.basis.phi.T @ (m * f[free].reshape(-1))
+        st.patch = None
+        self._x_step = -1
+        self._snapshot()
+
     # ------------------------------------------------------------------ reconstruction
     def displacement(self, state=None) -> np.ndarray:
         """u = U z + G_res f (N,3) m for ``state`` (default the current one)."""
         st = self._state if state is None else state
-        u = (self._U3.reshape(-1, self.n_modes) @ st.modal[0, :-1]).reshape(-1, 3)
+        u = (self._U3.reshape(-1, self.n_modes) @ st.modal[0]).reshape(-1, 3)
         if st.patch is not None:
-            idx, fvec = st.patch
+            idx, fvec, _ = st.patch
             add_residual_displacement(u, idx, fvec, self._res_start, self._res_len, self._res_rows, self._res_blk)
         return u
 
@@ -530,7 +610,7 @@ class ReducedSimulation(Simulation):
         st = self._state
         if self._x_step != st.steps or st.patch is not getattr(self, "_x_patch", None):
             np.add(self._X, self.displacement(), out=st.x)
-            st.v[:] = (self._U3.reshape(-1, self.n_modes) @ st.modal[1, :-1]).reshape(-1, 3)
+            st.v[:] = (self._U3.reshape(-1, self.n_modes) @ st.modal[1]).reshape(-1, 3)
             self._x_step, self._x_patch = st.steps, st.patch
 
     @property
@@ -566,13 +646,20 @@ class ReducedSimulation(Simulation):
         return bool(np.all(np.isfinite(self._state.modal)))
 
     def kinetic_energy(self) -> float:
-        """½ q̇ᵀ q̇ with q̇ = V ż (Φ is M-orthonormal), J."""
-        qd = self.basis.V @ self._state.modal[1, :-1]
-        return float(0.5 * qd @ qd)
+        """½ u̇ᵀ M u̇ with u̇ = Φ ż, J."""
+        zd = self._state.modal[1]
+        return float(0.5 * zd @ (self.basis.Mr @ zd))
 
     def elastic_energy(self) -> float:
-        self._sync()
-        return super().elastic_energy()
+        """½ zᵀ ΦᵀSΦ z + ½ F² wᵀG_res w of the last patch load, J (the reduced model's own
+        energy; :meth:`Simulation.elastic_energy` of the reconstructed positions differs from it by
+        the truncation of the residual columns)."""
+        st = self._state
+        z = st.modal[0]
+        e = 0.5 * float(z @ (self.basis.Kr @ z))
+        if st.patch is not None:
+            e += st.patch[2]
+        return e
 
     def max_displacement(self) -> float:
         self._sync()

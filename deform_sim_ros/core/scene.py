@@ -25,6 +25,10 @@ Schema (SI units; frame ``world``, z up, REP 103)::
       # linear_fem / corotational_fem (closed bodies): young, poisson, density, damping, layers
       #   (icosphere: tetrahedral shells, ≥ level + 1; see core/tetmesh.py); corotational_fem:
       #   rotation polar (exact polar decomposition) | qr (Gram–Schmidt, SOFA's "large", cheaper)
+      reduction: {type: modal, modes: 100}  # optional, navier_fd / linear_fem only (core/reduced.py):
+      #   the lowest `modes` modes, or `tolerance: ε` (modes with ω < 2π·bandwidth_hz/√ε; bandwidth_hz
+      #   default 10, max_modes default 400), exact per-mode integration, static correction at the
+      #   probe; closed body, pins only, no gravity/drag/colliders/initial offset
     forces:                                 # only what the scene needs
       - gravity                             # or {gravity: {g: [0, 0, -9.81]}}
       - drag: {coefficient: 0.01, wind: [6, 0, 0]}   # C_a (kg/m), wind velocity (m/s)
@@ -309,6 +313,12 @@ def _model(d) -> Model:
     d = _mapping(d, "model")
     kind = _choice(d, "type", "model", None, MODEL_TYPES, required=True)
     damping = _num(d, "damping", "model", 0.0, lo=0)
+    if "reduction" in d and kind not in REDUCED_MODELS:
+        why = (" (a co-rotational body's modes turn with its elements; modal warping, Choi & Ko 2005, would "
+               "rotate them by a per-vertex rotation and lose the exact modal integration and the exact "
+               "static correction at the probe: not provided, see README \"Reduced models\")"
+               if kind == "corotational_fem" else " (a mass-spring body is not linear)")
+        raise SceneError("model.reduction", d["reduction"], f"a reduction only for a linear model: one of {list(REDUCED_MODELS)}{why}")
     if kind == "mass_spring":
         _keys(d, "model", {"type", "particle_mass", "stiffness", "shear_stiffness", "spring_damping", "damping"})
         k = _num(d, "stiffness", "model", required=True, lo=0, lo_open=True)
@@ -316,12 +326,6 @@ def _model(d) -> Model:
                      particle_mass=_num(d, "particle_mass", "model", required=True, lo=0, lo_open=True),
                      stiffness=k, shear_stiffness=_num(d, "shear_stiffness", "model", k, lo=0),
                      spring_damping=_num(d, "spring_damping", "model", 0.0, lo=0))
-    if "reduction" in d and kind not in REDUCED_MODELS:
-        why = (" (a co-rotational body's modes turn with its elements; modal warping, Choi & Ko 2005, would "
-               "rotate them by a per-vertex rotation and lose the exact modal integration and the exact "
-               "static correction at the probe: not provided, see README \"Reduced models\")"
-               if kind == "corotational_fem" else " (a mass-spring body is not linear)")
-        raise SceneError("model.reduction", d["reduction"], f"a reduction only for a linear model: one of {list(REDUCED_MODELS)}{why}")
     fem = kind in ("linear_fem", "corotational_fem")
     allowed = {"type", "young", "poisson", "lame_lambda", "lame_mu", "density", "damping", "reduction"}
     _keys(d, "model", allowed | ({"layers"} if fem else {"thickness"}) | ({"rotation"} if kind == "corotational_fem" else set()))

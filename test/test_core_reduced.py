@@ -1,0 +1,208 @@
+"""Reduced (modal) linear models (core/reduced.py) against physics and against their full models."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import scipy.linalg as sla
+
+from deform_sim_ros.core import SceneError, Simulation, scene_from_dict
+from deform_sim_ros.bench import scenes
+
+
+@pytest.fixture(autouse=True)
+def _tmp_cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("DEFORM_SIM_CACHE", str(tmp_path / "cache"))
+
+
+def modal_scene(level, modes=None, damping=5.0, model="navier_fd", **red):
+    d = scenes.sphere(level, damping=damping)
+    d["model"]["type"] = model
+    if model == "linear_fem":
+        d["model"]["layers"] = level + 1
+    d["model"]["reduction"] = {"type": "modal", **({"modes": modes} if modes else {}), **red}
+    return d
+
+
+def _free_system(sim):
+    """Dense (S, M) of the full linear model on its free DOFs."""
+    free = np.repeat(~sim.pinned, 3)
+    S = -sim.linear_stiffness().toarray()[np.ix_(free, free)]
+    return S, np.repeat(sim.mass, 3)[free], free
+
+
+@pytest.mark.parametrize("model", ["navier_fd", "linear_fem"])
+def test_all_modes_reproduce_the_exact_linear_response(model):
+    """With every mode kept, the reduced body is the full linear ODE M ü + c M u̇ + S u = 0,
+    compared with its exact solution exp(t A) (dense matrix exponential) after 40 ms."""
+    sim = Simulation(modal_scene(1, modes=5000, damping=3.0, model=model))
+    S, m, free = _free_system(sim)
+    n = len(m)
+    assert sim.n_modes == n
+    rng = np.random.default_rng(1)
+    X = np.asarray(sim.rest_positions)
+    u0 = np.zeros_like(X)
+    u0[~sim.pinned] = 1e-4 * rng.standard_normal((int((~sim.pinned).sum()), 3))
+    sim.set_displacement(u0)
+    sim.step(40)
+    A = np.block([[np.zeros((n, n)), np.eye(n)], [-S / m[:, None], -3.0 * np.eye(n)]])
+    y = sla.expm(0.040 * A) @ np.concatenate([u0.reshape(-1)[free], np.zeros(n)])
+    got = (np.asarray(sim.positions) - X).reshape(-1)[free]
+    assert np.linalg.norm(got - y[:n]) <= 1e-8 * np.linalg.norm(y[:n])
+
+
+def test_a_single_mode_oscillates_with_the_full_models_lowest_frequency():
+    """z₀ alone, no damping: its period is 2π/ω₁, ω₁² the lowest eigenvalue of M⁻¹S of the full
+    (non-symmetric Navier) model, from a dense eigen-solve."""
+    sim = Simulation(modal_scene(2, modes=12, damping=0.0))
+    S, m, _ = _free_system(sim)
+    lam = np.sort(np.linalg.eigvals(S / m[:, None]).real)
+    omega = math.sqrt(lam[0])
+    st = sim.get_state()
+    st.modal[:] = 0.0
+    st.modal[0, 0] = 1e-4
+    sim.set_state(st)
+    z, zd = [], []
+    for _ in range(800):
+        sim.step(1)
+        st = sim.get_state()
+        z.append(st.modal[0, 0])
+        zd.append(st.modal[1, 0])
+    z, zd = np.array(z), np.array(zd)
+    k = np.flatnonzero((z[:-1] > 0) & (z[1:] <= 0))                     # downward zero crossings
+    t = (k + z[k] / (z[k] - z[k + 1]) + 1) * sim.dt
+    period = float(np.mean(np.diff(t)))
+    assert len(k) >= 3
+    assert period == pytest.approx(2 * math.pi / omega, rel=1e-3)
+    w_m = math.sqrt(sim.basis.lam[0])
+    amp = np.sqrt(z ** 2 + (zd / w_m) ** 2)
+    np.testing.assert_allclose(amp, 1e-4, rtol=1e-9)                      # exact: no numerical damping
+
+
+def test_unconditionally_stable_at_1ms_on_the_level5_sphere():
+    """Level 5 (10 242 vertices; the full model needs substeps at dt = 1 ms): pressed, released,
+    1 s undamped: the energy after release stays constant, nothing diverges."""
+    sim = Simulation(modal_scene(5, modes=60, damping=0.0))
+    assert sim.stability_margin() == 1.0 and sim.substeps == 1
+    X = np.asarray(sim.rest_positions)
+    top = X[np.argmax(X[:, 2])]
+    for k in range(100):
+        sim.set_probe(top + np.array([0.0, 0.0, 0.01 - 3e-3 * (k + 1) / 100]))
+        sim.step(1)
+    assert sim.probe_force[2] > 0.0
+    sim.set_probe(None)
+    sim.step(1)
+    e0 = sim.energy()
+    assert e0 > 0.0
+
+    def modal_invariant():                  # Σ ż_m² + λ_m z_m²: each mode's energy, exactly kept
+        z, zd = sim.get_state().modal
+        return float(np.sum(zd ** 2 + sim.basis.lam * z ** 2))
+
+    i0 = modal_invariant()
+    energies, invariants = [], []
+    for _ in range(10):
+        sim.step(100)
+        energies.append(sim.energy())
+        invariants.append(modal_invariant())
+    assert np.all(np.isfinite(np.asarray(sim.positions)))
+    assert max(abs(i - i0) for i in invariants) <= 1e-9 * i0
+    assert max(abs(e - e0) for e in energies) <= 0.02 * e0      # V is not orthogonal for Navier: bounded
+
+
+def test_probe_force_within_3_percent_of_the_full_model_over_a_press_and_a_stroke():
+    """Level-4 sphere, R = 50 modes: press 3 mm, hold, stroke 20 mm along the surface, hold; RMS
+    force error against the full model in the same run (bench/reduced.py)."""
+    from deform_sim_ros.bench import reduced
+
+    rows = reduced.compare(4, (50,), scale=0.5, progress=False)
+    full, red = rows
+    assert full["modes"] == 0 and red["modes"] == 50
+    assert red["force_rms_error_rel"] < 0.03
+    assert red["residual_columns"] > 0                   # the static correction was used
+    # without the static correction the force is far off (the modes alone are too stiff): the
+    # bench would show it; here the compliance the correction adds is checked to matter
+    sim = Simulation(reduced.reduced_scene(4, 50))
+    path = reduced.probe_path(scale=0.5)
+    F, _, _ = reduced.run_path(sim, path)
+    sim._res_start[:] = -1                                # drop the residual columns...
+    sim._ensure_columns = lambda idx: None                # ...and never compute them again
+    F0, _, _ = reduced.run_path(sim, path)
+    assert np.sqrt(np.mean(np.sum((F0 - F) ** 2, axis=1))) > 0.2 * np.sqrt(np.mean(np.sum(F ** 2, axis=1)))
+
+
+def test_the_second_build_loads_the_modes_from_the_cache(monkeypatch, tmp_path):
+    from deform_sim_ros.core import reduced
+
+    d = modal_scene(3, modes=20)
+    a = Simulation(d)
+    assert not a.basis.from_cache
+    assert any((tmp_path / "cache").glob("modal-*.npz"))
+
+    def no_eigensolve(*args, **kw):
+        raise AssertionError("eigensolve on a cache hit")
+
+    monkeypatch.setattr(reduced, "_eigs", no_eigensolve)
+    b = Simulation(scene_from_dict(d))
+    assert b.basis.from_cache
+    np.testing.assert_array_equal(a.basis.lam, b.basis.lam)
+    # a different body (other stiffness) is another key: it must solve again
+    d2 = modal_scene(3, modes=20)
+    d2["model"]["young"] = 5.0e4
+    with pytest.raises(AssertionError, match="eigensolve on a cache hit"):
+        Simulation(d2)
+
+
+def test_tolerance_chooses_the_modes_below_its_cut():
+    sim = Simulation(modal_scene(3, tolerance=0.2, bandwidth_hz=10.0))
+    cut = 2 * math.pi * 10.0 / math.sqrt(0.2)
+    assert 1 <= sim.n_modes < 400
+    assert np.all(sim.basis.omega < cut)
+    S, m, _ = _free_system(sim)
+    lam = np.sort(np.linalg.eigvals(S / m[:, None]).real)
+    assert sim.n_modes == int(np.count_nonzero(np.sqrt(lam) < cut))
+
+
+@pytest.mark.parametrize("red, field, allowed", [
+    ({"type": "modal", "modes": 10, "tolerance": 0.1}, "model.reduction", "exactly one of"),
+    ({"type": "modal"}, "model.reduction", "exactly one of"),
+    ({"type": "pod", "modes": 10}, "model.reduction.type", "modal"),
+    ({"type": "modal", "modes": 0}, "model.reduction.modes", "an integer from 1"),
+    ({"type": "modal", "tolerance": 1.5}, "model.reduction.tolerance", "(0, 1)"),
+    ({"type": "modal", "modes": 10, "shift": 1.0}, "model.reduction.shift", "a known key"),
+    ("modal", "model.reduction", "a mapping"),
+])
+def test_bad_reduction_settings_are_refused_by_name(red, field, allowed):
+    d = scenes.sphere(2)
+    d["model"]["reduction"] = red
+    with pytest.raises(SceneError) as e:
+        scene_from_dict(d)
+    assert e.value.field == field and allowed in str(e.value)
+
+
+@pytest.mark.parametrize("model, why", [("corotational_fem", "modal warping"), ("mass_spring", "not linear")])
+def test_nonlinear_models_are_not_reduced(model, why):
+    d = scenes.flag(3, 4) if model == "mass_spring" else scenes.sphere(2)
+    d["model"]["type"] = model
+    d["model"]["reduction"] = {"type": "modal", "modes": 10}
+    with pytest.raises(SceneError) as e:
+        scene_from_dict(d)
+    assert e.value.field == "model.reduction" and why in str(e.value)
+
+
+def test_reduced_state_round_trips_through_get_and_set_state():
+    sim = Simulation(modal_scene(3, modes=20))
+    X = np.asarray(sim.rest_positions)
+    top = X[np.argmax(X[:, 2])]
+    for k in range(60):
+        sim.set_probe(top + np.array([0.0, 0.0, 0.01 - 2e-3 * min(1.0, (k + 1) / 40)]))
+        sim.step(1)
+    st = sim.get_state()
+    sim.step(30)
+    later = np.array(sim.positions)
+    sim.set_state(st)
+    sim.step(30)
+    np.testing.assert_allclose(np.asarray(sim.positions), later, rtol=0, atol=1e-15)
+    active, n, depth, f = sim.contact_info()
+    assert active and n[2] > 0.99 and depth > 0 and f[2] > 0
