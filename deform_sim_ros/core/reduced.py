@@ -349,6 +349,66 @@ def add_residual_displacement(u, idx, fvec, start, length, rows, blk):
                 u[i, a] += blk[t, a, 0] * fvec[k, 0] + blk[t, a, 1] * fvec[k, 1] + blk[t, a, 2] * fvec[k, 2]
 
 
+@njit(cache=True, nogil=True)
+def count_missing(touched, nt, start, free_v):
+    """How many of the patch's free vertices have no residual column yet."""
+    c = 0
+    for k in range(nt):
+        j = touched[k]
+        if free_v[j] and start[j] < 0:
+            c += 1
+    return c
+
+
+@njit(cache=True, nogil=True)
+def modal_update(z, zd, trans, U3, L3, touched, nt, ct_v, wsum, nrm, target, kt, kappa,
+                 start, length, rows, blk, wpos, fvec):
+    """One step of eq. 1 with the patch load of the module docstring, in place on z, ż.
+
+    ``touched[:nt]`` and ``ct_v[:, 4]/wsum`` are :func:`.contact.closed_patch`'s patch (its
+    weights are zeroed here); ``fvec`` (≥ nt, 3) receives the patch's nodal loads f = −F G n (N).
+    Returns (F (N), ½F²·wᵀG_res w (J))."""
+    R = z.shape[0]
+    for m in range(R):                                  # free update (F = 0)
+        a, b = z[m], zd[m]
+        z[m] = trans[m, 0] * a + trans[m, 1] * b
+        zd[m] = trans[m, 2] * a + trans[m, 3] * b
+    if nt == 0:
+        return 0.0, 0.0
+    G = np.empty(nt)
+    for k in range(nt):
+        G[k] = ct_v[touched[k], 4] / wsum
+        ct_v[touched[k], 4] = 0.0
+    a_u = np.zeros(R)
+    a_l = np.zeros(R)
+    for k in range(nt):
+        j = touched[k]
+        for c in range(3):
+            wc = G[k] * nrm[c]
+            for m in range(R):
+                a_u[m] += wc * U3[j, c, m]
+                a_l[m] += wc * L3[j, c, m]
+    un_free = 0.0
+    for m in range(R):
+        un_free -= a_u[m] * z[m]
+    if un_free >= target:
+        return 0.0, 0.0
+    g_step = 0.0
+    for m in range(R):
+        g_step += a_u[m] * trans[m, 4] * a_l[m]
+    g_res = max(residual_compliance(touched[:nt], G, nrm, start, length, rows, blk, wpos), 0.0)
+    g = kappa * g_step + g_res + (1.0 / kt if kt > 0.0 else 0.0)
+    force = (target - un_free) / g
+    for m in range(R):
+        p = -force * a_l[m]
+        z[m] += trans[m, 4] * p
+        zd[m] += trans[m, 5] * p
+    for k in range(nt):
+        for c in range(3):
+            fvec[k, c] = -force * G[k] * nrm[c]
+    return force, 0.5 * force * force * g_res
+
+
 # ----------------------------------------------------------------------------- the simulation
 class ReducedSimulation(Simulation):
     """:class:`Simulation` of a scene with ``model.reduction`` (see the module docstring).
@@ -397,6 +457,7 @@ class ReducedSimulation(Simulation):
         self._res_blk = np.zeros((0, 3, 3))
         self._res_used = 0
         self._wpos = np.zeros(n)
+        self._no_patch = np.zeros(0, dtype=np.int32)
         self.residual_columns = 0
         self.residual_columns_loaded = 0
         self.residual_solve_s = 0.0
@@ -529,50 +590,32 @@ class ReducedSimulation(Simulation):
     def _advance(self, n):
         st = self._state
         z, zd = st.modal[0], st.modal[1]
-        T = self._trans
-        e00, e01, e10, e11, beta, betad = T[:, 0], T[:, 1], T[:, 2], T[:, 3], T[:, 4], T[:, 5]
         prm, flg, cst = self._prm, self._flg, st.contact
         kt = prm[kn.P_KT]
+        empty = self._no_patch
         for _ in range(n):
-            zf = e00 * z + e01 * zd
-            zdf = e10 * z + e11 * zd
-            force = 0.0
-            patch = None
+            nt, target, wsum, touched = 0, 0.0, 1.0, empty
             if flg[kn.F_PROBE]:
                 nt, target, wsum, touched = closed_patch(
                     self._X, self._faces, self._ct_v, self._ct_q, self._flist, cst, prm[kn.P_PROBE:kn.P_PROBE + 3],
                     prm[kn.P_PR], prm[kn.P_VMAX], prm[kn.P_WACQ], prm[kn.P_DEPTH_MAX], prm[kn.P_AMIN],
                     prm[kn.P_LREST], prm[kn.P_BBOX:kn.P_BBOX + 6], self.h)
-                if nt:
-                    idx = touched[:nt].copy()
-                    G = self._ct_v[idx, 4] / wsum
-                    self._ct_v[idx, 4] = 0.0
-                    nrm = cst[C_NORMAL:C_NORMAL + 3].copy()
-                    wn = G[:, None] * nrm                                  # (nt,3) w on the patch
-                    a_u = np.einsum("ia,iar->r", wn, self._U3[idx])
-                    a_l = np.einsum("ia,iar->r", wn, self._L3[idx])
-                    un_free = -float(a_u @ zf)
-                    if un_free < target:
-                        self._ensure_columns(idx)
-                        g_step = float(np.sum(a_u * beta * a_l))
-                        g_res = residual_compliance(idx, G, nrm, self._res_start, self._res_len, self._res_rows,
-                                                    self._res_blk, self._wpos)
-                        g_res = max(g_res, 0.0)                   # ≥ 0 but for round-off
-                        if kt > 0.0:
-                            g_res += 1.0 / kt
-                        force = (target - un_free) / (STEP_COMPLIANCE * g_step + g_res)
-                        p = -force * a_l                          # modal load, N
-                        zf += beta * p
-                        zdf += betad * p
-                        patch = (idx, -force * wn, 0.5 * force * force * g_res)
+                if nt and count_missing(touched, nt, self._res_start, self._free_v):
+                    self._ensure_columns(touched[:nt])
             else:
                 cst[C_ACTIVE] = 0.0
                 cst[kn.C_LIST_N] = -1.0
                 cst[kn.C_LAST] = math.nan
-            z[:] = zf
-            zd[:] = zdf
-            st.patch = patch
-            st.probe[:] = force * cst[C_NORMAL:C_NORMAL + 3] if force > 0.0 else 0.0
+            fvec = np.empty((max(nt, 1), 3))
+            force, e_res = modal_update(z, zd, self._trans, self._U3, self._L3, touched, nt, self._ct_v, wsum,
+                                        cst[C_NORMAL:C_NORMAL + 3], target, kt, STEP_COMPLIANCE, self._res_start,
+                                        self._res_len, self._res_rows, self._res_blk, self._wpos, fvec)
+            if force > 0.0:
+                st.patch = (touched[:nt].copy(), fvec[:nt], e_res)
+                st.probe[:] = force * cst[C_NORMAL:C_NORMAL + 3]
+            else:
+                st.patch = None
+                st.probe[:] = 0.0
         if not (np.all(np.isfinite(z)) and np.all(np.isfinite(zd))):
             t = (st.steps + n) * self.dt
             self._restore()
