@@ -317,7 +317,7 @@ def build_model(body, m):
     icosphere, ``model.layers`` of them; Delaunay of surface + interior lattice for a mesh file);
     its surface vertices stay first and in order, interior nodes follow."""
     from . import kernels as kn
-    from .model import ElasticModel
+    from .model import ElasticModel, lazy
     from .tetmesh import icosphere_tets, mesh_tets
 
     if not body.closed:
@@ -334,9 +334,9 @@ def build_model(body, m):
     corot = m.type == "corotational_fem"
     rot = 0 if not corot else (2 if m.rotation == "qr" else 1)
     fm = FemModel.build(X, mesh.tets, m.lam, m.mu, m.density, corot)
-    K = fm.stiffness_matrix()
+    stiffness = lazy(fm.stiffness_matrix)              # built on first use (a reduced model loaded from its cache never needs it)
     code = kn.MODEL_COROT_FEM if corot else kn.MODEL_LINEAR_FEM
     return ElasticModel(m.type, code, X, fm.mass, fm.tets, fm.par, mu=fm.mu, lam=fm.lam,
-                        stiffness=lambda: K,
+                        stiffness=stiffness,
                         energy=lambda x: fem_energy(np.ascontiguousarray(x), X, fm.tets, fm.par, fm.mu, fm.lam, rot),
                         extra={"fem": fm, "tets": mesh.tets, "n_tets": len(mesh.tets), "rotation": rot})

@@ -54,6 +54,18 @@ class ElasticModel:
     extra: dict = field(default_factory=dict)
 
 
+def lazy(build: Callable[[], Any]) -> Callable[[], Any]:
+    """``build()`` on the first call, the same object after (for :attr:`ElasticModel.stiffness`)."""
+    box = []
+
+    def get():
+        if not box:
+            box.append(build())
+        return box[0]
+
+    return get
+
+
 # model type → module (each with build_model(body, model) -> ElasticModel)
 MODEL_TYPES = {
     "mass_spring": "mass_spring",

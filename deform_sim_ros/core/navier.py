@@ -126,7 +126,7 @@ def build_model(body, m):
     Closed bodies: each vertex carries the enclosed volume in proportion to its area
     (V_i = V·A_i/ΣA); open bodies: V_i = thickness·A_i. m_i = ρ V_i."""
     from . import kernels as kn
-    from .model import ElasticModel
+    from .model import ElasticModel, lazy
 
     X, F = body.vertices, body.faces
     if np.any(body.vertex_area <= 0):
@@ -140,9 +140,9 @@ def build_model(body, m):
     else:
         volume = m.thickness * body.vertex_area
     st = NavierStencil.build(X, body.edges, volume, m.lam, m.mu)
-    K = st.stiffness_matrix()
+    stiffness = lazy(st.stiffness_matrix)              # built on first use (a reduced model loaded from its cache never needs it)
     idx, par = st.edge_arrays()
     return ElasticModel("navier_fd", kn.MODEL_NAVIER, X, m.density * volume, idx, par, mu=st.mu, lam=st.lam,
-                        stiffness=lambda: K, energy=lambda x: kn.navier_energy(np.ascontiguousarray(x), X, idx, par, st.mu, st.lam + st.mu),
+                        stiffness=stiffness, energy=lambda x: kn.navier_energy(np.ascontiguousarray(x), X, idx, par, st.mu, st.lam + st.mu),
                         symmetric=False,
                         extra={"stencil": st})

@@ -149,11 +149,12 @@ class SparseFactor:
 # ----------------------------------------------------------------------------- modal basis
 @dataclass
 class ModalBasis:
-    """The precomputation: modes Φ (nf×R) of S_s φ = λ D φ, ΦᵀDΦ = I (S_s = diag(s)·S, D = s⊙M)."""
+    """The precomputation: modes Φ of S_s φ = λ D φ, ΦᵀDΦ = I (S_s = diag(s)·S, D = s⊙M), stored
+    per vertex (N,3,R), zero on the pinned ones."""
 
-    phi: np.ndarray
+    U3: np.ndarray
     lam: np.ndarray          # (R,) ω_m², 1/s²
-    scale: np.ndarray        # (nf,) s: diag(s)·S symmetric
+    scale3: np.ndarray       # (N,3) s: diag(s)·S symmetric (1 on pinned vertices)
     Mr: np.ndarray           # (R,R) ΦᵀMΦ (kinetic energy)
     Kr: np.ndarray           # (R,R) ΦᵀSΦ (elastic energy)
     precompute_s: float      # wall-clock s of the eigensolve (when computed; the cached value when loaded)
@@ -167,14 +168,17 @@ class ModalBasis:
         return np.sqrt(self.lam)
 
 
-def content_key(S: sp.spmatrix, M: np.ndarray, free: np.ndarray, red) -> str:
-    """SHA-256 (hex) of everything the precomputation depends on."""
-    S = sp.csr_matrix(S)
-    S.sort_indices()
+def content_key(scene) -> str:
+    """SHA-256 (hex) of what determines K, M, the anchored DOFs and the modes: the scene's body
+    (and a mesh file's bytes), its model less damping, its pins, the reduction's settings, the
+    solver's settings and :data:`CODE_VERSION`."""
+    from dataclasses import replace
+
     h = hashlib.sha256(CODE_VERSION.encode())
-    for a in (S.indptr, S.indices, S.data, np.asarray(M, np.float64), np.asarray(free, np.bool_)):
-        h.update(np.ascontiguousarray(a).tobytes())
-    h.update(repr((red.type, red.modes, red.tolerance, red.bandwidth_hz, red.max_modes, EIG_TOL, ND_LEAF)).encode())
+    model = replace(scene.model, damping=0.0, reduction=None)
+    h.update(repr((scene.body, model, scene.pins, scene.model.reduction, EIG_TOL, ND_LEAF)).encode())
+    if scene.body.shape == "mesh":
+        h.update(Path(scene.body.mesh).read_bytes())
     return h.hexdigest()
 
 
@@ -238,24 +242,29 @@ def symmetrizer(S: sp.spmatrix) -> np.ndarray | None:
     return s
 
 
-def modal_basis(S: sp.spmatrix, M: np.ndarray, free: np.ndarray, points: np.ndarray, red,
-                progress: bool = True, use_cache: bool = True) -> tuple[ModalBasis, SparseFactor | None]:
-    """The precomputation for ``red`` (a :class:`.scene.Reduction`), from the disk cache when it
-    holds it. Returns (basis, the LU of S_s = diag(s)·S when it was computed here, else None)."""
-    key = content_key(S, M, free, red)
+def modal_basis(key: str, system, free_v: np.ndarray, red, progress: bool = True,
+                use_cache: bool = True) -> tuple[ModalBasis, SparseFactor | None]:
+    """The precomputation for ``red`` (a :class:`.scene.Reduction`), from the disk cache under
+    ``key`` when it holds it; else ``system()`` gives (S (nf×nf, free DOFs), M (nf,), the free
+    vertices' rest positions). Returns (basis, the LU of S_s = diag(s)·S when it was computed
+    here, else None). ``free_v`` (N,) marks the free vertices: the basis is stored per vertex
+    (N,3,R), zero on pinned ones."""
     path = cache_dir() / f"modal-{key[:32]}.npz"
     if use_cache and path.exists():
         try:
             t0 = time.perf_counter()
             with np.load(path) as z:
-                basis = ModalBasis(z["phi"], z["lam"], z["scale"], z["Mr"], z["Kr"], float(z["precompute_s"]), True, key,
+                basis = ModalBasis(z["U3"], z["lam"], z["scale3"], z["Mr"], z["Kr"], float(z["precompute_s"]), True, key,
                                    precompute_cpu_s=float(z["precompute_cpu_s"]))
+            if basis.U3.shape[0] != len(free_v):
+                raise ValueError("stale cache entry")
             basis.load_s = time.perf_counter() - t0
             return basis, None
         except (OSError, KeyError, ValueError):
             pass                                       # unreadable: recompute and overwrite
     t0 = time.perf_counter()
     c0 = time.process_time()
+    S, M, points = system()
     S = sp.csr_matrix(S)
     scale = symmetrizer(S)
     if scale is None:
@@ -282,13 +291,18 @@ def modal_basis(S: sp.spmatrix, M: np.ndarray, free: np.ndarray, points: np.ndar
     Phi = np.ascontiguousarray(Phi)
     Mr = Phi.T @ (M[:, None] * Phi)
     Kr = Phi.T @ (S @ Phi)
-    basis = ModalBasis(Phi, w, scale, Mr, Kr, time.perf_counter() - t0, False, key,
+    R = Phi.shape[1]
+    U3 = np.zeros((len(free_v), 3, R))
+    U3[free_v] = Phi.reshape(-1, 3, R)
+    scale3 = np.ones((len(free_v), 3))
+    scale3[free_v] = scale.reshape(-1, 3)
+    basis = ModalBasis(U3, w, scale3, Mr, Kr, time.perf_counter() - t0, False, key,
                        precompute_cpu_s=time.process_time() - c0)
     if use_cache:
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
             tmp = path.with_suffix(".tmp.npz")
-            np.savez(tmp, phi=basis.phi, lam=basis.lam, scale=scale, Mr=Mr, Kr=Kr, precompute_s=basis.precompute_s,
+            np.savez(tmp, U3=U3, lam=basis.lam, scale3=scale3, Mr=Mr, Kr=Kr, precompute_s=basis.precompute_s,
                      precompute_cpu_s=basis.precompute_cpu_s)
             os.replace(tmp, path)
         except OSError as exc:
@@ -361,7 +375,7 @@ def count_missing(touched, nt, start, free_v):
 
 
 @njit(cache=True, nogil=True)
-def modal_update(z, zd, trans, U3, L3, touched, nt, ct_v, wsum, nrm, target, kt, kappa,
+def modal_update(z, zd, trans, U3, S3, touched, nt, ct_v, wsum, nrm, target, kt, kappa,
                  start, length, rows, blk, wpos, fvec):
     """One step of eq. 1 with the patch load of the module docstring, in place on z, ż.
 
@@ -387,7 +401,7 @@ def modal_update(z, zd, trans, U3, L3, touched, nt, ct_v, wsum, nrm, target, kt,
             wc = G[k] * nrm[c]
             for m in range(R):
                 a_u[m] += wc * U3[j, c, m]
-                a_l[m] += wc * L3[j, c, m]
+                a_l[m] += wc * S3[j, c] * U3[j, c, m]          # L = s ⊙ Φ
     un_free = 0.0
     for m in range(R):
         un_free -= a_u[m] * z[m]
@@ -428,29 +442,22 @@ class ReducedSimulation(Simulation):
         t0 = time.perf_counter()
         n = len(self._X)
         self._free_v = ~self.pinned
-        free = np.repeat(self._free_v, 3)
         self._dof_of_vertex = -np.ones(n, dtype=np.int64)
         self._dof_of_vertex[self._free_v] = np.arange(int(self._free_v.sum()))
-        S = (-sp.csr_matrix(self.linear_stiffness()))[free][:, free].tocsr()
-        M = np.repeat(self._mass, 3)[free]
-        pts = self._X[self._free_v]
-        self.basis, self._factor_sym = modal_basis(S, M, free, pts, s.model.reduction, progress, use_cache)
-        self._S = S
-        self._pts = pts
+        self._S_free = None
+        self.basis, self._factor = modal_basis(content_key(s), self._free_system, self._free_v, s.model.reduction,
+                                               progress, use_cache)
         b = self.basis
         R = len(b.lam)
-        self._U3 = np.zeros((n, 3, R))
-        self._U3[self._free_v] = b.phi.reshape(-1, 3, R)
-        self._L3 = np.zeros((n, 3, R))
-        self._L3[self._free_v] = (b.scale[:, None] * b.phi).reshape(-1, 3, R)
+        self._U3 = b.U3
+        self._S3 = b.scale3
         self._U3.setflags(write=False)
-        self._L3.setflags(write=False)
         self.n_modes = R
         self._trans = modal_transition(b.lam, s.model.damping, self.dt)
         self.omega_max = float(np.sqrt(b.lam[-1]))
         self.omega_elastic = self.omega_max
         # residual columns (filled on demand)
-        self._factor = self._factor_sym          # of S_s = diag(s)·S: S⁻¹ b = S_s⁻¹ (s ⊙ b)
+        # self._factor: LU of S_s = diag(s)·S (S⁻¹ b = S_s⁻¹ (s ⊙ b)); None after a start from the cache
         self._res_start = -np.ones(n, dtype=np.int64)
         self._res_len = np.zeros(n, dtype=np.int64)
         self._res_rows = np.zeros(0, dtype=np.int64)
@@ -478,6 +485,14 @@ class ReducedSimulation(Simulation):
         self.setup_s = time.perf_counter() - t0
 
     # ------------------------------------------------------------------ build
+    def _free_system(self):
+        """(S = −K on the free DOFs, M per free DOF, free vertices' rest positions), built once."""
+        if self._S_free is None:
+            free = np.repeat(self._free_v, 3)
+            S = (-sp.csr_matrix(self.linear_stiffness()))[free][:, free].tocsr()
+            self._S_free = (S, np.repeat(self._mass, 3)[free], self._X[self._free_v])
+        return self._S_free
+
     def _check_scene(self, s):
         w = "model.reduction"
         if not self.closed:
@@ -514,11 +529,12 @@ class ReducedSimulation(Simulation):
         if not need:
             return
         t0 = time.perf_counter()
-        sc = self.basis.scale
+        S, _, pts = self._free_system()
+        sc = self.basis.scale3[self._free_v].reshape(-1)
         if self._factor is None:
-            Ss = (sp.diags(sc) @ self._S).tocsr()
-            self._factor = SparseFactor((Ss + Ss.T) * 0.5, self._pts)
-        nf = self._S.shape[0]
+            Ss = (sp.diags(sc) @ S).tocsr()
+            self._factor = SparseFactor((Ss + Ss.T) * 0.5, pts)
+        nf = S.shape[0]
         B = np.zeros((nf, 3 * len(need)))
         for k, j in enumerate(need):
             d = 3 * self._dof_of_vertex[j]
@@ -532,7 +548,8 @@ class ReducedSimulation(Simulation):
             dofs = 3 * self._dof_of_vertex[rows]
             col = X[:, 3 * k:3 * k + 3]
             blk = np.stack([col[dofs], col[dofs + 1], col[dofs + 2]], axis=1)          # (m,3,3) S⁻¹[i, j]
-            blk -= np.einsum("iar,r,br->iab", self._U3[rows], inv_lam, self._L3[j])    # − U Λ⁻¹ Lᵀ
+            blk -= np.einsum("iar,r,br->iab", self._U3[rows], inv_lam,
+                             self._U3[j] * self._S3[j][:, None])               # − Φ Λ⁻¹ Lᵀ, L = s ⊙ Φ
             self._append_column(j, rows, blk)
         self.residual_columns += len(need)
         self.residual_solve_s += time.perf_counter() - t0
@@ -607,7 +624,7 @@ class ReducedSimulation(Simulation):
                 cst[kn.C_LIST_N] = -1.0
                 cst[kn.C_LAST] = math.nan
             fvec = np.empty((max(nt, 1), 3))
-            force, e_res = modal_update(z, zd, self._trans, self._U3, self._L3, touched, nt, self._ct_v, wsum,
+            force, e_res = modal_update(z, zd, self._trans, self._U3, self._S3, touched, nt, self._ct_v, wsum,
                                         cst[C_NORMAL:C_NORMAL + 3], target, kt, STEP_COMPLIANCE, self._res_start,
                                         self._res_len, self._res_rows, self._res_blk, self._wpos, fvec)
             if force > 0.0:
@@ -627,14 +644,13 @@ class ReducedSimulation(Simulation):
     def set_displacement(self, u, v=None) -> None:
         """Start from displacement ``u`` (N,3) m and velocity ``v`` (N,3) m/s projected onto the
         modes (z = Φᵀ D u: exact for a field in their span), probe contact cleared."""
-        free = self._free_v
-        m = self.basis.scale * np.repeat(self._mass[free], 3)          # D = s ⊙ M
+        d = self.basis.scale3 * self._mass[:, None]                      # D = s ⊙ M (per vertex DOF)
         st = self._state
         for row, f in ((0, u), (1, v)):
             f = np.zeros_like(self._X) if f is None else np.asarray(f, dtype=np.float64)
             if f.shape != self._X.shape or not np.all(np.isfinite(f)):
                 raise ValueError(f"displacement: got shape {f.shape}; allowed: finite (N,3) = {self._X.shape}")
-            st.modal[row] = self.basis.phi.T @ (m * f[free].reshape(-1))
+            st.modal[row] = np.einsum("iar,ia->r", self._U3, d * f)
         st.patch = None
         self._x_step = -1
         self._snapshot()
