@@ -10,7 +10,7 @@ integrator at dt = 1 ms, whatever its bound; a block that diverges is reset and 
 In-run baselines, measured in the same process so ratios are meaningful on a shared machine:
 
 - ``csr_matvec``: scipy CSR product K·d with the body's linear stiffness (``sim.linear_stiffness()``,
-  the sphere's ``sim._K_navier``), 3N×3N;
+  the same matrix for the sphere), 3N×3N;
 - ``numpy_forces``: a plain-numpy vectorised force evaluation (springs: gather, eq. 4, scatter with
   ``np.bincount``; Navier: the core's numpy reference ``NavierStencil.forces``).
 """

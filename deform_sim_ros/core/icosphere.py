@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import NDArray
+from .topology import unique_edges
 
 MAX_LEVEL = 7
 
@@ -36,8 +37,7 @@ def icosahedron() -> tuple[NDArray[np.float64], NDArray[np.int32]]:
 def subdivide(vertices: NDArray[np.float64], faces: NDArray[np.int32]):
     """One 1→4 subdivision; new points are edge midpoints normalised onto the unit sphere."""
     edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
-    unique, inverse = np.unique(edges, axis=0, return_inverse=True)
-    inverse = inverse.reshape(-1)
+    unique, inverse = unique_edges(edges)
     mids = vertices[unique[:, 0]] + vertices[unique[:, 1]]
     mids /= np.linalg.norm(mids, axis=1, keepdims=True)
     n_v, n_f = len(vertices), len(faces)

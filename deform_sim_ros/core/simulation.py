@@ -179,8 +179,7 @@ class Simulation:
         self._mass.setflags(write=False)
         self._springs = u.springs
         self._navier = u.extra.get("stencil")
-        self._K_linear = None if u.springs is not None else u.stiffness()
-        self._K_navier = self._K_linear if self._navier is not None else None
+        self._K_linear = None      # linear models build K on first use (ElasticModel.stiffness is memoised)
 
     def _build_pins(self, s: Scene):
         pinned = select_pins(s, self._X)
@@ -256,7 +255,7 @@ class Simulation:
 
     def linear_stiffness(self):
         """K = ∂f/∂x at rest (3N×3N sparse, N/m) of the elastic model (pins not applied)."""
-        return self._model.stiffness() if self._K_linear is None else self._K_linear
+        return self._model.stiffness()
 
     def elastic_forces(self, x) -> np.ndarray:
         """The elastic model's internal force (N,3) in N at positions ``x`` (m): no damping,

@@ -15,7 +15,18 @@ def edges_from_faces(faces: NDArray[np.int32]) -> NDArray[np.int32]:
     """Unique undirected edges (E,2), each sorted (i < j), in lexicographic order."""
     e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
     e = np.sort(e, axis=1)
-    return np.unique(e, axis=0).astype(np.int32)
+    return unique_edges(e)[0].astype(np.int32)
+
+
+def unique_edges(e: NDArray) -> tuple[NDArray, NDArray]:
+    """``np.unique(e, axis=0, return_inverse=True)`` for (M,2) non-negative integer rows, by a 1-D
+    unique of the keys i·n + j (same lexicographic order, several times faster on large meshes)."""
+    e = np.asarray(e, dtype=np.int64)
+    if len(e) == 0:
+        return e.reshape(0, 2), np.zeros(0, dtype=np.int64)
+    n = int(e.max()) + 1
+    keys, inverse = np.unique(e[:, 0] * n + e[:, 1], return_inverse=True)
+    return np.stack([keys // n, keys % n], axis=1), inverse.reshape(-1)
 
 
 def longest_edge(x: NDArray[np.float64], faces: NDArray[np.int32]) -> float:
