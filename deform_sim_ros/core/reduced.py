@@ -61,6 +61,7 @@ import hashlib
 import math
 import os
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -476,6 +477,12 @@ class ReducedSimulation(Simulation):
         self._res_saved_n = 0
         if use_cache:
             self._load_residual_cache()
+        # after a start from the cache, the LU the residual columns need is built in the background
+        # (SuperLU releases the GIL while it factorises), so the first touch does not wait for it
+        self._factor_thread = None
+        if self._factor is None and s.contact is not None:
+            self._factor_thread = threading.Thread(target=self._build_factor, name="reduced-lu", daemon=True)
+            self._factor_thread.start()
         # the modal state lives in the State (snapshots, restore and get_state carry it)
         for st in (self._state, self._rest_state):
             st.modal = np.zeros((2, R))
@@ -492,6 +499,12 @@ class ReducedSimulation(Simulation):
             S = (-sp.csr_matrix(self.linear_stiffness()))[free][:, free].tocsr()
             self._S_free = (S, np.repeat(self._mass, 3)[free], self._X[self._free_v])
         return self._S_free
+
+    def _build_factor(self):
+        S, _, pts = self._free_system()
+        sc = self.basis.scale3[self._free_v].reshape(-1)
+        Ss = (sp.diags(sc) @ S).tocsr()
+        self._factor = SparseFactor((Ss + Ss.T) * 0.5, pts)
 
     def _check_scene(self, s):
         w = "model.reduction"
@@ -529,11 +542,13 @@ class ReducedSimulation(Simulation):
         if not need:
             return
         t0 = time.perf_counter()
-        S, _, pts = self._free_system()
-        sc = self.basis.scale3[self._free_v].reshape(-1)
+        if self._factor_thread is not None:
+            self._factor_thread.join()
+            self._factor_thread = None
         if self._factor is None:
-            Ss = (sp.diags(sc) @ S).tocsr()
-            self._factor = SparseFactor((Ss + Ss.T) * 0.5, pts)
+            self._build_factor()
+        S, _, _ = self._free_system()
+        sc = self.basis.scale3[self._free_v].reshape(-1)
         nf = S.shape[0]
         B = np.zeros((nf, 3 * len(need)))
         for k, j in enumerate(need):
