@@ -222,3 +222,26 @@ def test_quick_fidelity_end_to_end_on_navier(tmp_path):
     for name in ("bench_fidelity.png", "bench_pareto_models.png", "fidelity.md"):
         assert (tmp_path / name).stat().st_size > 1000, name
     assert "| navier_fd | 3 | rotation |" in r.stdout
+
+
+# ----------------------------------------------------------------------------- --reduced
+@pytest.mark.timeout(300)
+def test_quick_reduced_bench_writes_the_table_and_the_pareto_plot(tmp_path):
+    """`--reduced --quick`: reduced.csv with the issue's columns (full model row measured in the same
+    run, modes 0), errors measured (not assumed zero), and the Pareto plot."""
+    import csv
+    env = {**__import__("os").environ, "MPLBACKEND": "Agg", "DEFORM_SIM_CACHE": str(tmp_path / "cache")}
+    r = subprocess.run([sys.executable, "-m", "deform_sim_ros.bench.cli", "--reduced", "--quick", "--out", str(tmp_path)],
+                       cwd=REPO, capture_output=True, text=True, timeout=280, env=env)
+    assert r.returncode == 0, r.stderr[-2000:]
+    rows = list(csv.DictReader(open(tmp_path / "reduced.csv")))
+    assert list(rows[0])[:7] == ["scene", "level", "modes", "cost_us_per_step", "force_rms_error_rel",
+                                 "displacement_rms_error_rel", "precompute_s"]
+    full = [x for x in rows if x["modes"] == "0"]
+    red = [x for x in rows if x["modes"] != "0"]
+    assert len(full) == 1 and len(red) >= 2
+    for x in red:
+        assert 0.0 < float(x["force_rms_error_rel"]) < 0.1
+        assert float(x["displacement_rms_error_rel"]) > 0.0
+        assert float(x["precompute_s"]) > 0.0 and float(x["cost_us_per_step"]) > 0.0
+    assert (tmp_path / "bench_reduced_pareto.png").is_file()

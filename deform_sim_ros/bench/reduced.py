@@ -143,7 +143,7 @@ def compare(level: int, modes_list, scale: float = 1.0, progress: bool = True, c
 
 
 LEVELS_FULL = {4: (10, 25, 50, 100, 200), 6: (50, 100)}
-LEVELS_QUICK = {2: (10, 40)}
+LEVELS_QUICK = {3: (10, 40)}    # level 2's 28 mm edges make the first-touch transients differ by ~5 %
 
 
 def run_reduced(quick: bool = False, progress: bool = True, levels=None):
@@ -152,5 +152,5 @@ def run_reduced(quick: bool = False, progress: bool = True, levels=None):
         plan = {lv: plan.get(lv, LEVELS_FULL.get(lv, (25, 50, 100))) for lv in levels}
     rows = []
     for lv, modes in plan.items():
-        rows += compare(lv, modes, scale=0.25 if quick else 1.0, progress=progress)
+        rows += compare(lv, modes, scale=0.5 if quick else 1.0, progress=progress)
     return rows

@@ -40,8 +40,10 @@ The residual acts as a massless spring 1/(wᵀG_res w) between the tool and the 
 mode-acceleration picture); the solve is implicit in it, so any R is stable. κ = 1 would reach
 the target exactly at each step's end, but where G_res is small (R near the full count) that is a
 dead-beat target on an inertia under a held load, whose discrete poles are 0 and −1 (a ±F
-oscillation at 500 Hz); κ = :data:`STEP_COMPLIANCE` = 2 puts them at |0.71| and changes the held
-force by (κ − 1)·g_step/(total compliance), ≈ 0.2 % on the level-2 sphere. 1/k_t only for a compliant tool. At rest the modal static
+oscillation at 500 Hz); κ = :data:`STEP_COMPLIANCE` = 2 puts them at |0.71| (rigid limit: poles
+of z² − (2 − 3/κ) z + (1 − 1/κ)) and changes the held force by (κ − 1)·g_step/(total compliance):
+−0.45 % on the level-2 sphere (κ = 1.25: −0.1 %, poles |0.45|, but a larger first-touch
+transient; both measured), less on finer meshes, whose patch vertices are lighter. 1/k_t only for a compliant tool. At rest the modal static
 compliance plus the residual is wᵀ S⁻¹ w whatever R: the full model's held force. The columns of S⁻¹ for the patch's
 vertices come from the same sparse LU of S_s (refactorised on first contact after a start from
 the cache), three per vertex, computed when
