@@ -206,3 +206,18 @@ def test_reduced_state_round_trips_through_get_and_set_state():
     np.testing.assert_allclose(np.asarray(sim.positions), later, rtol=0, atol=1e-15)
     active, n, depth, f = sim.contact_info()
     assert active and n[2] > 0.99 and depth > 0 and f[2] > 0
+
+
+def test_a_deep_copy_evaluates_the_same_energy_and_steps_alone():
+    """sim_node keeps a deep copy for energy diagnostics: it must copy (the LU is not picklable)
+    and give the original's energy for the original's state."""
+    import copy
+    sim = Simulation(modal_scene(3, modes=20))
+    X = np.asarray(sim.rest_positions)
+    sim.set_probe(X[np.argmax(X[:, 2])] + np.array([0.0, 0.0, 0.008]))
+    sim.step(50)
+    shadow = copy.deepcopy(sim)
+    shadow.set_state(sim.get_state())
+    assert shadow.energy() == pytest.approx(sim.energy(), rel=1e-12)
+    shadow.step(10)
+    assert shadow.steps == sim.steps + 10 and sim.steps == 50

@@ -493,6 +493,27 @@ class ReducedSimulation(Simulation):
         self._x_step = -1
         self.setup_s = time.perf_counter() - t0
 
+    # read-only or rebuildable: a copy shares them (the LU and its thread are not copied: a copy
+    # that needs residual columns refactorises)
+    _SHARED = ("_U3", "_S3", "basis", "_trans", "_tree", "_S_free", "_model", "_res_rows", "_res_blk",
+               "_res_start", "_res_len")
+
+    def __deepcopy__(self, memo):
+        import copy
+
+        new = object.__new__(type(self))
+        memo[id(self)] = new
+        for k, v in self.__dict__.items():
+            if k in ("_factor", "_factor_thread"):
+                setattr(new, k, None)
+            elif k in self._SHARED:
+                setattr(new, k, v)
+            else:
+                setattr(new, k, copy.deepcopy(v, memo))
+        new._res_start = self._res_start.copy()
+        new._res_len = self._res_len.copy()
+        return new
+
     # ------------------------------------------------------------------ build
     def _free_system(self):
         """(S = −K on the free DOFs, M per free DOF, free vertices' rest positions), built once."""
