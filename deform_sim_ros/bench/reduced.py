@@ -114,8 +114,6 @@ def compare(level: int, modes_list, scale: float = 1.0, progress: bool = True, c
                 again = Simulation(scene_from_dict(d))
                 load_s = time.perf_counter() - t0
                 assert again.basis.from_cache
-                if again._factor_thread is not None:     # its background LU would load the timed run
-                    again._factor_thread.join()
                 del again
                 Fr, cr, dr = run_path(red, path)
                 _, cw, _ = run_path(red, path)          # again: the residual columns are all known

@@ -46,7 +46,7 @@ of z² − (2 − 3/κ) z + (1 − 1/κ)) and changes the held force by (κ − 
 transient; both measured), less on finer meshes, whose patch vertices are lighter. 1/k_t only for a compliant tool. At rest the modal static
 compliance plus the residual is wᵀ S⁻¹ w whatever R: the full model's held force. The columns of S⁻¹ for the patch's
 vertices come from the same sparse LU of S_s (refactorised on first contact after a start from
-the cache), three per vertex, computed when
+the cache, when a column is first missing), three per vertex, computed when
 the patch first reaches a vertex and kept (rows within the largest patch's diameter) for the rest
 of the run.
 
@@ -63,7 +63,6 @@ import hashlib
 import math
 import os
 import sys
-import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -479,12 +478,9 @@ class ReducedSimulation(Simulation):
         self._res_saved_n = 0
         if use_cache:
             self._load_residual_cache()
-        # after a start from the cache, the LU the residual columns need is built in the background
-        # (SuperLU releases the GIL while it factorises), so the first touch does not wait for it
-        self._factor_thread = None
-        if self._factor is None and s.contact is not None:
-            self._factor_thread = threading.Thread(target=self._build_factor, name="reduced-lu", daemon=True)
-            self._factor_thread.start()
+        # after a start from the cache the LU is factorised when a residual column is first missing
+        # (a background factorisation was tried: its GIL-holding conversions stalled sim_node's
+        # 1 kHz loop for tens of seconds even when the cache held every column it needed)
         # the modal state lives in the State (snapshots, restore and get_state carry it)
         for st in (self._state, self._rest_state):
             st.modal = np.zeros((2, R))
@@ -493,8 +489,8 @@ class ReducedSimulation(Simulation):
         self._x_step = -1
         self.setup_s = time.perf_counter() - t0
 
-    # read-only or rebuildable: a copy shares them (the LU and its thread are not copied: a copy
-    # that needs residual columns refactorises)
+    # read-only or rebuildable: a copy shares them (the LU is not copied: a copy that needs
+    # residual columns refactorises)
     _SHARED = ("_U3", "_S3", "basis", "_trans", "_tree", "_S_free", "_model", "_res_rows", "_res_blk",
                "_res_start", "_res_len")
 
@@ -504,7 +500,7 @@ class ReducedSimulation(Simulation):
         new = object.__new__(type(self))
         memo[id(self)] = new
         for k, v in self.__dict__.items():
-            if k in ("_factor", "_factor_thread"):
+            if k == "_factor":
                 setattr(new, k, None)
             elif k in self._SHARED:
                 setattr(new, k, v)
@@ -565,9 +561,6 @@ class ReducedSimulation(Simulation):
         if not need:
             return
         t0 = time.perf_counter()
-        if self._factor_thread is not None:
-            self._factor_thread.join()
-            self._factor_thread = None
         if self._factor is None:
             self._build_factor()
         S, _, _ = self._free_system()
