@@ -155,7 +155,7 @@ def test_the_second_build_loads_the_modes_from_the_cache(monkeypatch, tmp_path):
 
 
 def test_tolerance_chooses_the_modes_below_its_cut():
-    sim = Simulation(modal_scene(3, tolerance=0.2, bandwidth_hz=10.0))
+    sim = Simulation(modal_scene(2, tolerance=0.2, bandwidth_hz=10.0))
     cut = 2 * math.pi * 10.0 / math.sqrt(0.2)
     assert 1 <= sim.n_modes < 400
     assert np.all(sim.basis.omega < cut)
