@@ -221,3 +221,13 @@ def test_a_deep_copy_evaluates_the_same_energy_and_steps_alone():
     assert shadow.energy() == pytest.approx(sim.energy(), rel=1e-12)
     shadow.step(10)
     assert shadow.steps == sim.steps + 10 and sim.steps == 50
+
+
+def test_reduced_linear_fem_tracks_its_full_model_under_the_probe():
+    """linear_fem (tetrahedra filling the ball, interior nodes): the reduced model's probe force
+    against the full FEM model's over a shortened press and stroke (bench/reduced.py)."""
+    from deform_sim_ros.bench import reduced
+
+    full, red = reduced.compare(2, (30,), scale=0.5, progress=False, model="linear_fem")
+    assert full["scene"] == red["scene"] == "sphere_l2_linear_fem" and red["modes"] == 30
+    assert 0.0 < red["force_rms_error_rel"] < 0.1

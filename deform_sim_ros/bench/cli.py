@@ -8,7 +8,7 @@
     deform-sim bench --fidelity [--quick] [--models M ...] [--levels L ...]
                                                        model error vs continuum references (Hertz,
                                                        Lamb, rigid rotation, probe location) and cost
-    deform-sim bench --reduced [--quick] [--levels L ...]
+    deform-sim bench --reduced [--quick] [--models navier_fd linear_fem] [--levels L ...]
                                                        reduced (modal) models against their full
                                                        models: probe force / displacement error,
                                                        cost per step, precompute and cache load
@@ -179,14 +179,16 @@ def run_reduced(args, out: Path) -> None:
     from . import plots, reduced
 
     t0 = time.monotonic()
-    rows = reduced.run_reduced(quick=args.quick, progress=not args.no_progress, levels=args.levels)
+    rows = reduced.run_reduced(quick=args.quick, progress=not args.no_progress, levels=args.levels,
+                               models=tuple(args.models) if args.models else ("navier_fd",))
     cols = list(reduced.COLUMNS) + list(reduced.EXTRA)
     report.write_csv([{k: r[k] for k in cols} for r in rows], out / "reduced.csv")
     md = ["# deform-sim bench --reduced\n",
           f"`deform-sim bench --reduced{' --quick' if args.quick else ''}`: {len(rows)} rows in "
           f"{time.monotonic() - t0:.0f} s. Navier FD sphere (r = 0.1 m, E = 40 kPa, c = 5/s, pinned below z = −0.08 m), "
           "probe r = 0.01 m pressed 3 mm at the top, held, stroked 0.2 rad along the surface, held "
-          "(bench/reduced.py). modes 0 = the full model, measured in the same run. Costs: CPU µs of one "
+          "(bench/reduced.py). modes 0 = the full model, measured in the same run; Navier FD unless the scene "
+          "name says linear_fem. Costs: CPU µs of one "
           "step(1) (median, mean, max); errors: relative RMS against the full model.\n",
           report.markdown_table(rows, [(k, k) for k in cols], digits=4)]
     (out / "reduced.md").write_text("\n".join(md))
@@ -206,7 +208,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--reduced", action="store_true",
                    help="reduced (modal) models against their full models: error, cost, precompute")
     p.add_argument("--models", nargs="+", metavar="MODEL",
-                   help="--fidelity: model types (default navier_fd linear_fem corotational_fem)")
+                   help="--fidelity: model types (default navier_fd linear_fem corotational_fem); "
+                        "--reduced: navier_fd (default) and/or linear_fem")
     p.add_argument("--levels", nargs="+", type=int, metavar="L",
                    help="--fidelity: icosphere levels (default 2 3 4 5; --quick: 2 3); --reduced: levels (default 4 6)")
     p.add_argument("--all", action="store_true", help="sweep, stability, speed and components")

@@ -225,22 +225,23 @@ def _legend_and_save(plt, fig, axes, path, title: str, ncol: int) -> Path:
 
 def reduced_pareto_plot(rows: list[dict], path: Path) -> Path:
     """Reduced models: probe-force and displacement RMS error vs median CPU µs per step, one line
-    per level, points labelled by the modal count R; the full model's cost as a vertical line."""
+    per body (scene: model × level), points labelled by the modal count R; the full model's cost
+    as a vertical line."""
     plt = _plt()
     fig, axes = plt.subplots(1, 2, figsize=(9.0, 3.6), squeeze=False)
-    levels = sorted({r["level"] for r in rows})
-    for i, lv in enumerate(levels):
+    groups = list(dict.fromkeys(r["scene"] for r in rows))          # one body (model × level) each
+    for i, g in enumerate(groups):
         col = f"C{i}"
-        red = sorted([r for r in rows if r["level"] == lv and r["modes"] > 0], key=lambda r: r["modes"])
-        full = [r for r in rows if r["level"] == lv and r["modes"] == 0]
+        red = sorted([r for r in rows if r["scene"] == g and r["modes"] > 0], key=lambda r: r["modes"])
+        full = [r for r in rows if r["scene"] == g and r["modes"] == 0]
         for ax, key in zip(axes[0], ("force_rms_error_rel", "displacement_rms_error_rel")):
             ax.loglog([r["cost_us_per_step"] for r in red], [max(r[key], 1e-6) for r in red], "o-", color=col,
-                      ms=4, lw=1.0, label=f"level {lv} reduced")
+                      ms=4, lw=1.0, label=f"{g} reduced")
             for r in red:
                 ax.annotate(f"R={r['modes']}", (r["cost_us_per_step"], max(r[key], 1e-6)), fontsize=6,
                             xytext=(2, 2), textcoords="offset points")
             for f in full:
-                ax.axvline(f["cost_us_per_step"], color=col, ls="--", lw=0.8, label=f"level {lv} full model")
+                ax.axvline(f["cost_us_per_step"], color=col, ls="--", lw=0.8, label=f"{g} full model")
     for ax, t in zip(axes[0], ("probe force: RMS |F_red − F_full| / RMS |F_full|",
                                "displacement: RMS ‖u_red − u_full‖ / RMS ‖u_full‖")):
         ax.set_title(t, fontsize=8)
@@ -250,7 +251,7 @@ def reduced_pareto_plot(rows: list[dict], path: Path) -> Path:
         ax.grid(True, which="major", alpha=0.3)
     axes[0, 0].axhline(0.03, color="k", lw=0.6, alpha=0.5)
     axes[0, 0].legend(fontsize=6, frameon=False)
-    fig.suptitle("reduced (modal + static correction) vs full Navier FD sphere, press + stroke", fontsize=9)
+    fig.suptitle("reduced (modal + static correction) vs full model, sphere, press + stroke", fontsize=9)
     fig.tight_layout(rect=(0, 0, 1, 0.95))
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

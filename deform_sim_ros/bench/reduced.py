@@ -1,7 +1,7 @@
 """Reduced (modal) models against their full models (``deform-sim bench --reduced``).
 
-For each scene (the bench sphere, :func:`scenes.sphere`, Navier FD at a level) and each modal
-count R, the reduced model (``model.reduction: {type: modal, modes: R}``) and the full model run
+For each scene (the bench sphere, :func:`scenes.sphere`, Navier FD — or ``linear_fem`` with
+``--models`` — at a level) and each modal count R, the reduced model (``model.reduction: {type: modal, modes: R}``) and the full model run
 the same probe path through the public :class:`~deform_sim_ros.core.Simulation` API: a press to
 ``DEPTH`` below the top of the sphere over ``PRESS_S``, a hold, a stroke of ``STROKE_RAD`` rad
 along the surface (x–z plane, the depth kept) over ``STROKE_S``, and a hold (:func:`probe_path`).
@@ -76,23 +76,26 @@ def run_path(sim: Simulation, path: np.ndarray, frames: int = FRAMES):
     return F, cost, disp
 
 
-def reduced_scene(level: int, modes: int | None) -> dict:
+def reduced_scene(level: int, modes: int | None, model: str = "navier_fd") -> dict:
     d = scenes.sphere(level)
-    d["name"] = f"sphere_l{level}" + (f"_modal{modes}" if modes else "")
+    d["model"]["type"] = model
+    d["name"] = f"sphere_l{level}" + ("" if model == "navier_fd" else f"_{model}") + (f"_modal{modes}" if modes else "")
     if modes:
         d["model"]["reduction"] = {"type": "modal", "modes": int(modes)}
     return d
 
 
-def compare(level: int, modes_list, scale: float = 1.0, progress: bool = True, cache: str | None = None):
+def compare(level: int, modes_list, scale: float = 1.0, progress: bool = True, cache: str | None = None,
+            model: str = "navier_fd"):
     """Rows for one level: the full model, then each R (see the module docstring)."""
     path = probe_path(scale=scale)
-    full = Simulation(reduced_scene(level, None))
+    full = Simulation(reduced_scene(level, None, model))
+    name = f"sphere_l{level}" + ("" if model == "navier_fd" else f"_{model}")
     Ff, cf, df = run_path(full, path)
     rms_f = math.sqrt(np.mean(np.sum(Ff ** 2, axis=1)))
     rms_u = math.sqrt(np.mean([np.mean(np.sum(u ** 2, axis=1)) for u in df]))
     med_full = statistics.median(cf)
-    rows = [{"scene": f"sphere_l{level}", "level": level, "modes": 0, "cost_us_per_step": med_full,
+    rows = [{"scene": name, "level": level, "modes": 0, "cost_us_per_step": med_full,
              "force_rms_error_rel": 0.0, "displacement_rms_error_rel": 0.0, "precompute_s": 0.0,
              "cost_mean_us": float(np.mean(cf)), "cost_max_us": float(np.max(cf)), "cost_ratio": 1.0,
              "cost_warm_us": med_full, "cost_warm_mean_us": float(np.mean(cf)), "cost_warm_max_us": float(np.max(cf)),
@@ -107,7 +110,7 @@ def compare(level: int, modes_list, scale: float = 1.0, progress: bool = True, c
     try:
         with Progress(len(modes_list), f"reduced level {level}", enabled=progress) as bar:
             for R in modes_list:
-                d = reduced_scene(level, R)
+                d = reduced_scene(level, R, model)
                 red = Simulation(d)
                 pre = red.basis.precompute_s
                 t0 = time.perf_counter()
@@ -120,7 +123,7 @@ def compare(level: int, modes_list, scale: float = 1.0, progress: bool = True, c
                 ef = math.sqrt(np.mean(np.sum((Fr - Ff) ** 2, axis=1))) / rms_f if rms_f > 0 else math.nan
                 eu = math.sqrt(np.mean([np.mean(np.sum((a - b) ** 2, axis=1)) for a, b in zip(dr, df)])) / rms_u
                 med = statistics.median(cr)
-                rows.append({"scene": f"sphere_l{level}", "level": level, "modes": red.n_modes, "cost_us_per_step": med,
+                rows.append({"scene": name, "level": level, "modes": red.n_modes, "cost_us_per_step": med,
                              "force_rms_error_rel": ef, "displacement_rms_error_rel": eu, "precompute_s": pre,
                              "cost_mean_us": float(np.mean(cr)), "cost_max_us": float(np.max(cr)),
                              "cost_ratio": med / med_full, "cost_warm_us": statistics.median(cw),
@@ -142,13 +145,24 @@ def compare(level: int, modes_list, scale: float = 1.0, progress: bool = True, c
 
 LEVELS_FULL = {4: (10, 25, 50, 100, 200), 6: (50, 100)}
 LEVELS_QUICK = {3: (10, 40)}    # level 2's 28 mm edges make the first-touch transients differ by ~5 %
+# FEM fills the ball with tetrahedra: level 4 is 4387 nodes, 17 680 tetrahedra (1.2 ms per full step)
+LEVELS_FEM = {3: (25, 100), 4: (50, 100)}
+LEVELS_FEM_QUICK = {2: (10, 40)}
 
 
-def run_reduced(quick: bool = False, progress: bool = True, levels=None):
-    plan = LEVELS_QUICK if quick else LEVELS_FULL
-    if levels:
-        plan = {lv: plan.get(lv, LEVELS_FULL.get(lv, (25, 50, 100))) for lv in levels}
+def run_reduced(quick: bool = False, progress: bool = True, levels=None, models=("navier_fd",)):
+    """Rows for each model of ``models`` (linear ones: core.scene.REDUCED_MODELS) and level."""
+    from deform_sim_ros.core import SceneError
+    from deform_sim_ros.core.scene import REDUCED_MODELS
+
     rows = []
-    for lv, modes in plan.items():
-        rows += compare(lv, modes, scale=0.5 if quick else 1.0, progress=progress)
+    for model in models:
+        if model not in REDUCED_MODELS:
+            raise SceneError("--models", model, f"a model with a reduction: one of {list(REDUCED_MODELS)}")
+        fem = model != "navier_fd"
+        plan = (LEVELS_FEM_QUICK if quick else LEVELS_FEM) if fem else (LEVELS_QUICK if quick else LEVELS_FULL)
+        if levels:
+            plan = {lv: plan.get(lv, (25, 50, 100)) for lv in levels}
+        for lv, modes in plan.items():
+            rows += compare(lv, modes, scale=0.5 if quick else 1.0, progress=progress, model=model)
     return rows
