@@ -23,7 +23,9 @@ it plays):
 Messages are published as the serialized bytes stored in the bag (no deserialisation), each at
 wall time start + (log_time - bag_start) / rate. Publishers offer the recorded QoS
 (reliability, durability) with a local keep_last history. A bag that is missing, truncated
-(run `deform-sim bag repair`) or not a bag exits 2 with a one-line error.
+(run `deform-sim bag repair`) or not a bag exits 2 with a one-line error. It logs ``ready:``
+when the first pass starts; SIGINT or SIGTERM ends the playback within ~50 ms and exits 0 (the
+signals only set a flag: deform_sim_ros.ros.shutdown).
 """
 import argparse
 import sys
@@ -42,6 +44,7 @@ from rosgraph_msgs.msg import Clock
 
 from ..bag import BagError, BagReader
 from ..bag import qos as bag_qos
+from ..ros import shutdown
 from .recorder import message_class
 
 EXIT_ERROR = 2
@@ -133,10 +136,11 @@ class Playback:
             self._clock_msg = Clock()
             self.clock_pub = node.create_publisher(Clock, "/clock", rqos.QoSProfile(depth=10))
         self.counts = {n: 0 for n in self.publishers}
+        self.running = node.context.ok      # False ends the playback (main(): also on SIGINT/SIGTERM)
 
     def wait_for_subscribers(self, timeout_s: float) -> bool:
         deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
+        while time.monotonic() < deadline and self.running():
             if all(p.get_subscription_count() > 0 for p in self.publishers.values()):
                 return True
             time.sleep(0.05)
@@ -158,10 +162,10 @@ class Playback:
                     self._publish_clock(self.start_ns + int((now - wall0) * self.rate))
                     self._next_clock = now + self.clock_period_ns
                 wait = min(wait, max(self._next_clock - now, 0))
-            if wait > 100_000_000:  # long gap in the bag: stay responsive to shutdown
-                if not self.node.context.ok():
+            if wait > 50_000_000:  # long gap in the bag: stay responsive to shutdown
+                if not self.running():
                     return
-                wait = 100_000_000
+                wait = 50_000_000
             time.sleep(wait / 1e9)
 
     def run_once(self) -> bool:
@@ -173,7 +177,7 @@ class Playback:
             time.sleep(CLOCK_LEAD_S)
         wall0 = time.monotonic_ns()
         self._next_clock = wall0
-        pubs, counts, ok = self.publishers, self.counts, self.node.context.ok
+        pubs, counts, ok = self.publishers, self.counts, self.running
         for m in self.reader.messages(topics=list(pubs), start_ns=self.start_ns):
             target = wall0 + int((m.log_time_ns - self.start_ns) / self.rate)
             self._sleep_until(target, wall0)
@@ -246,21 +250,31 @@ class Player(Node):
         if values["wait_for_subscribers_s"] > 0:
             playback.wait_for_subscribers(float(values["wait_for_subscribers_s"]))
         if values["delay_s"] > 0:
-            time.sleep(float(values["delay_s"]))
+            end = time.monotonic() + float(values["delay_s"])
+            while time.monotonic() < end and playback.running():
+                time.sleep(min(0.05, max(0.0, end - time.monotonic())))
+        self.get_logger().info(f"ready: playing {playback.reader.path} at rate {playback.rate:g}"
+                               f"{', looping' if playback.loop else ''} ({len(playback.publishers)} topics)")
         playback.run()
+        if not playback.running():          # stopped by a signal: nothing more to wait for
+            return
         if not playback.wait_for_acks(float(values["wait_acked_s"])):
             self.get_logger().warning(f"not every subscriber acknowledged the last messages "
                                       f"within {values['wait_acked_s']} s")
 
 
-def main(args=None) -> int:
+def run(args=None) -> int:
+    """Play the bag until its end or SIGINT/SIGTERM (deform_sim_ros.ros.shutdown: a flag, never an
+    exception); the exit code."""
     argv = list(sys.argv if args is None else args)
     opts = _cli(remove_ros_args(argv)[1:])
-    rclpy.init(args=argv)
+    shutdown.init_rclpy(args=argv)
     started = time.monotonic()
     node = None
     try:
         node = Player(opts)
+        context_ok = node.context.ok
+        node.playback.running = lambda: context_ok() and not shutdown.requested()
         node.play()
         return 0
     except (BagError, PlayerError, ParameterException, NameValidationException) as exc:
@@ -281,9 +295,14 @@ def main(args=None) -> int:
                 print(f"player: published {total} messages in {time.monotonic() - started:.3f} s ({per})",
                       flush=True)
             node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+        rclpy.try_shutdown()
+
+
+def main(args=None):
+    """The console script: :func:`run`, then exit with its code without the interpreter's
+    module teardown (deform_sim_ros.ros.shutdown.exit_process)."""
+    shutdown.exit_process(run(args))
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    main()

@@ -29,7 +29,8 @@ window (reorder_window_s) orders what one poll cannot see: the file holds messag
 non-decreasing log time. The subscription QoS
 follows the publishers (reliable only if all offer reliable, transient_local only if all do),
 and their offered profiles are stored, as rosbag2 does. SIGINT or SIGTERM closes the bag
-(summary, footer, metadata.yaml) and exits 0 with a one-line summary on stdout.
+(summary, footer, metadata.yaml) and exits 0 with a one-line summary on stdout: the signals only
+set a flag (deform_sim_ros.ros.shutdown), which the spin loop reads every 50 ms.
 """
 import importlib
 import sys
@@ -47,6 +48,7 @@ from rclpy.parameter import Parameter
 
 from ..bag import BagError, BagWriter
 from ..bag import qos as bag_qos
+from ..ros import shutdown
 
 DEFAULT_TOPICS = ["operator/pose", "probe/pose", "probe/wrench", "operator/force_feedback",
                   "deformable/mesh", "/diagnostics", "deformable/probe_applied"]      # relative: resolved in the node's namespace
@@ -275,8 +277,10 @@ def summary_line(md, path, writer=None) -> str:
     return line
 
 
-def main(args=None) -> int:
-    rclpy.init(args=args)
+def run(args=None) -> int:
+    """Record until SIGINT/SIGTERM (deform_sim_ros.ros.shutdown: a flag, never an exception);
+    close the bag; the exit code."""
+    shutdown.init_rclpy(args=args)
     node = None
     try:
         try:
@@ -284,10 +288,13 @@ def main(args=None) -> int:
         except (ParameterError, BagError, ParameterException, NameValidationException) as exc:
             print(f"recorder: error: {exc}", file=sys.stderr)
             return EXIT_BAD_PARAMETER
+        if shutdown.requested():    # a signal while the node was being built
+            return 0
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         try:
-            executor.spin()
+            while rclpy.ok() and not shutdown.requested():
+                executor.spin_once(timeout_sec=shutdown.SPIN_SLICE_S)
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
         except (OSError, BagError) as exc:  # disk full, output removed, ...: keep what we have
@@ -305,9 +312,14 @@ def main(args=None) -> int:
                       file=sys.stderr)
             node._sub_node.destroy_node()
             node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+        rclpy.try_shutdown()
+
+
+def main(args=None):
+    """The console script: :func:`run`, then exit with its code without the interpreter's
+    module teardown (deform_sim_ros.ros.shutdown.exit_process)."""
+    shutdown.exit_process(run(args))
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    main()

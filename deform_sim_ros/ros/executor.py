@@ -9,8 +9,10 @@ of the EventsExecutor also lose ticks, so the nodes run their periodic work in
 :class:`deform_sim_ros.ros.rate.RateLoop` threads and use the executor only for subscriptions and
 services.
 
-Shutdown: rclpy's SIGINT/SIGTERM handler shuts the context down; :func:`spin` then returns,
-:func:`run_node` calls the node's ``close()`` (stop threads), destroys it and exits 0. A
+Shutdown (:mod:`deform_sim_ros.ros.shutdown`): SIGINT and SIGTERM only set a flag, never raise;
+:func:`spin` returns within one slice of seeing it (or when the context is shut down, e.g. by
+operator_demo at the end of its script), :func:`run_node` calls the node's ``close()`` (stop
+its threads), destroys it, shuts rclpy down and exits 0. A
 :class:`~deform_sim_ros.ros.params.ParameterError` (or a scene error) raised while the node is
 built is logged as one line naming the parameter and exits with code 2.
 """
@@ -19,6 +21,7 @@ from __future__ import annotations
 import sys
 from typing import Callable
 
+from . import shutdown
 from .params import EXIT_BAD_PARAMETER, ParameterError
 
 EXECUTORS = ("events", "single")
@@ -40,16 +43,17 @@ def make_executor(kind: str = "events", context=None):
 
 
 def spin(executor, context=None) -> None:
-    """Process callbacks until the context shuts down (SIGINT) — works around the Jazzy
-    EventsExecutor ``spin()`` hang by spinning on a never-done future in 0.5 s slices."""
+    """Process callbacks until SIGINT/SIGTERM (:func:`shutdown.requested`) or until the context
+    shuts down — works around the Jazzy EventsExecutor ``spin()`` hang by spinning on a
+    never-done future in slices of :data:`shutdown.SPIN_SLICE_S`."""
     import rclpy
     from rclpy.executors import ExternalShutdownException
     from rclpy.task import Future
 
     never = Future()
     try:
-        while rclpy.ok(context=context):
-            executor.spin_until_future_complete(never, timeout_sec=0.5)
+        while rclpy.ok(context=context) and not shutdown.requested():
+            executor.spin_until_future_complete(never, timeout_sec=shutdown.SPIN_SLICE_S)
     except (ExternalShutdownException, KeyboardInterrupt):
         pass
 
@@ -64,16 +68,17 @@ def run_node(factory: Callable[[], object], args=None, bad_input: tuple[type, ..
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
-    rclpy.init(args=args)
-    node = None
+    shutdown.init_rclpy(args=args)
+    node = executor = None
     code = 0
     try:
         node = factory()
-        executor = make_executor(getattr(node, "executor_kind", "events"))
-        executor.add_node(node)
-        if hasattr(node, "start"):
-            node.start()
-        spin(executor)
+        if not shutdown.requested():        # a signal while it was being built: straight out
+            executor = make_executor(getattr(node, "executor_kind", "events"))
+            executor.add_node(node)
+            if hasattr(node, "start"):
+                node.start()
+            spin(executor)
     except (ParameterError,) + tuple(bad_input) as e:
         _log_error(node, e)
         code = EXIT_BAD_PARAMETER
@@ -89,6 +94,8 @@ def run_node(factory: Callable[[], object], args=None, bad_input: tuple[type, ..
             if close is not None:
                 close()
             try:
+                if executor is not None:
+                    executor.remove_node(node)
                 node.destroy_node()
             except Exception:  # noqa: BLE001 - best effort on the way out
                 pass
@@ -104,5 +111,6 @@ def _log_error(node, e: BaseException) -> None:
 
 
 def main_exit(factory: Callable[[], object], bad_input: tuple[type, ...] = ()) -> None:
-    """``sys.exit(run_node(factory))`` with ``sys.argv`` (the console-script entry)."""
-    sys.exit(run_node(factory, args=sys.argv, bad_input=bad_input))
+    """``run_node(factory)`` with ``sys.argv``, then exit with its code (the console-script
+    entry) through :func:`shutdown.exit_process`, which skips the interpreter's module teardown."""
+    shutdown.exit_process(run_node(factory, args=sys.argv, bad_input=bad_input))

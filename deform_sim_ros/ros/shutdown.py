@@ -1,0 +1,87 @@
+"""SIGINT and SIGTERM as a request to stop, never as an exception.
+
+rclpy's own handlers (``rclpy.init()`` installs them) shut the context down from the signal and
+then chain to Python's, which raises ``KeyboardInterrupt`` in the main thread at whatever
+bytecode it runs next: inside ``RateLoop.stop()``'s join on the way out, or inside a callback
+that C++ (pybind11) called, where it ends the process with ``terminate called after throwing an
+instance of 'pybind11::error_already_set'``. SIGTERM, the signal ``ros2 launch`` and service
+managers send, killed a plain Python node with status −15.
+
+Here rclpy is initialised with ``SignalHandlerOptions.NO`` and both signals get a Python handler
+that only sets a flag (:func:`requested`). Python runs it in the main thread between bytecodes,
+so nothing is raised anywhere; the main loop sees the flag within one spin slice
+(:data:`SPIN_SLICE_S`), stops the node's threads, destroys the node, shuts rclpy down and
+returns exit code 0. A signal while the node is still being built is kept and honoured as soon
+as it is built.
+"""
+from __future__ import annotations
+
+import signal
+import threading
+
+SIGNALS = (signal.SIGINT, signal.SIGTERM)
+SPIN_SLICE_S = 0.05   # s: the longest the main loop runs without looking at the flag
+
+_requested = threading.Event()
+_received: list[int] = []
+
+
+def _handler(signum, _frame) -> None:
+    _received.append(signum)
+    _requested.set()
+
+
+def install() -> None:
+    """Make SIGINT and SIGTERM set the stop flag (main thread only: Python's rule)."""
+    for s in SIGNALS:
+        signal.signal(s, _handler)
+
+
+def requested() -> bool:
+    """Whether SIGINT or SIGTERM has been received since :func:`install`."""
+    return _requested.is_set()
+
+
+def received() -> list[int]:
+    """The signals received, in order."""
+    return list(_received)
+
+
+def wait(timeout: float | None = None) -> bool:
+    """Block until a stop is requested (True) or ``timeout`` s pass (False).
+
+    Only from a thread other than the main one: the handler itself runs in the main thread."""
+    return _requested.wait(timeout)
+
+
+def init_rclpy(args=None, context=None) -> None:
+    """``rclpy.init`` without rclpy's signal handlers, with :func:`install`'s instead."""
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+
+    install()
+    rclpy.init(args=args, context=context, signal_handler_options=SignalHandlerOptions.NO)
+
+
+def exit_process(code: int):
+    """End the process with ``code``, once its nodes are destroyed and rclpy is shut down.
+
+    The ``atexit`` handlers run and the streams are flushed, then ``os._exit``: the
+    interpreter's own teardown of every module (numba's LLVM, scipy, the DDS bindings) is
+    skipped. Measured on sim_node here: 0.45 s of CPU after the last atexit handler with the
+    machine idle, so 1 s or more under load, for nothing the graph needs: destroying the nodes
+    already removed their DDS participant.
+    """
+    import atexit
+    import os
+    import sys
+
+    try:
+        atexit._run_exitfuncs()
+    finally:
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except Exception:  # noqa: BLE001 - a closed pipe: nothing more to say
+                pass
+        os._exit(code)
