@@ -180,8 +180,10 @@ class ProbeNode(Node):
             f"stale after {self.p.stale_timeout_s} s, max speed {self.p.max_speed_mps} m/s")
 
     def close(self):
-        self._watchdog.stop()
-        self._diag.stop()
+        for loop in (self._watchdog, self._diag):   # both asked first: their last ticks overlap
+            loop.request_stop()
+        for loop in (self._watchdog, self._diag):
+            loop.join(2.0)
 
     def _loop_error(self, e):
         if self.context.ok():               # not the context going down under a loop at SIGINT

@@ -29,7 +29,11 @@ Services ``~/reset`` and ``deformable/reset`` (std_srvs/Trigger): the body retur
 Timing: the physics runs in a :class:`~deform_sim_ros.ros.rate.RateLoop` thread at
 ``physics_rate_hz``, one tick = round(1/(rate·dt)) steps of the scene's dt (an integer ≥ 1, else
 the node refuses to start, naming physics_rate_hz); the mesh and diagnostics run in threads of
-their own; the executor only serves the subscription and the services.
+their own; the executor only serves the subscription and the services. The step kernels are
+compiled (or loaded from numba's cache) before the node logs "ready".
+
+Shutdown: SIGINT or SIGTERM stops the three loops (asked together, then joined), destroys the
+node and exits 0 (deform_sim_ros.ros.shutdown).
 
 Parameters are live (``ros2 param set``): max_wrench_n, mesh_rate_hz (0 stops the mesh),
 diagnostics_rate_hz, spin_window_us and mesh_color_full_scale_m apply at once, validated with the
@@ -43,7 +47,6 @@ the node (replaced by zero, counted) and |force| is clamped to ``max_wrench_n``.
 """
 from __future__ import annotations
 
-import copy
 import math
 import sys
 import threading
@@ -135,7 +138,13 @@ class SimNode(Node):
         self.n_sub = steps_per_tick(p.physics_rate_hz, self.sim.dt)
         self.dt_ns = self.sim.dt * 1e9
         self._probe_radius = p.probe_radius_m if p.probe_radius_m > 0 else None
-        self._shadow = copy.deepcopy(self.sim)          # energy is evaluated on a copy, off the loop
+        # Energy is evaluated on a second instance, off the loop. It is built like the first (a deep
+        # copy's arrays differ in flags, so numba would compile another specialisation) and is
+        # stepped once here: the step kernels are compiled (or loaded from numba's cache) before
+        # "ready", not in the physics thread's first tick, where a cold cache held it for 5-12 s.
+        self._shadow = _load(p.scene)
+        self._shadow.step(self.n_sub)
+        self._shadow.energy()
 
         self._lock = threading.Lock()
         self._latest = None                             # latest probe centre (x, y, z), m
@@ -149,6 +158,7 @@ class SimNode(Node):
         self._state_req = threading.Event()             # diagnostics thread asks for a state copy
         self._state_ready = threading.Event()
         self._state = None
+        self._closing = False
         self.t0_ns = 0
         self.step_index = 0
         self.n_diverged = 0
@@ -225,9 +235,16 @@ class SimNode(Node):
             f"mesh {self.p.mesh_rate_hz:g} Hz, t0 {self.t0_ns} ns")
 
     def close(self):
-        for loop in (self._physics, self._mesh, self._diag):
-            if loop is not None:
-                loop.stop()
+        """Stop the three loops within ~one tick: all are asked first, the mesh and diagnostics
+        waits for the physics thread are released, then each is joined."""
+        self._closing = True
+        loops = [lp for lp in (self._physics, self._mesh, self._diag) if lp is not None]
+        for loop in loops:
+            loop.request_stop()
+        self._frame_ready.set()
+        self._state_ready.set()
+        for loop in loops:
+            loop.join(2.0)
 
     def _loop_error(self, e):
         if self.context.ok():               # not the context going down under a loop at SIGINT
@@ -330,7 +347,7 @@ class SimNode(Node):
     def _mesh_tick(self, _k: int):
         self._frame_ready.clear()
         self._frame_req.set()
-        if not self._frame_ready.wait(0.5):
+        if not self._frame_ready.wait(0.5) or self._closing:
             return
         t = time.perf_counter()
         buf = self._mesh_encoder.encode(self._frame, self._frame_stamp)
@@ -352,7 +369,10 @@ class SimNode(Node):
         self._state_ready.clear()
         self._state_req.set()
         energy = float("nan")
-        if self._state_ready.wait(0.5) and self._state is not None:
+        ready = self._state_ready.wait(0.5)
+        if self._closing:
+            return
+        if ready and self._state is not None:
             self._shadow.set_state(self._state)
             energy = self._shadow.energy()
         now = time.monotonic()

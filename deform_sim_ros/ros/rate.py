@@ -90,10 +90,20 @@ class RateLoop:
 
     def stop(self, timeout: float | None = 2.0) -> None:
         """Ask the loop to end after the current tick and wait for it (s)."""
+        self.request_stop()
+        self.join(timeout)
+
+    def request_stop(self) -> None:
+        """Ask the loop to end after the current tick; returns at once (a node stopping
+        several loops asks them all first, then joins each: the waits overlap)."""
         self._stop.set()
         self._wake.set()
+
+    def join(self, timeout: float | None = 2.0) -> bool:
+        """Wait up to ``timeout`` s for the thread to end; True if it has (or never started)."""
         if self._thread.is_alive() and threading.current_thread() is not self._thread:
             self._thread.join(timeout)
+        return not self._thread.is_alive()
 
     @property
     def running(self) -> bool:
