@@ -3,6 +3,8 @@
 - ``ros_domain``: a ROS_DOMAIN_ID of this test alone (10–99, hashed from the test id and the
   pid, distinct within the session), exported with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST so
   that neither the test process nor anything it starts sends DDS traffic off the loopback.
+  ``DEFORM_SIM_TEST_DOMAINS=40-60`` narrows the range (two test runs side by side on one machine
+  then keep to ranges of their own).
 - ``ros_env``: the environment for child processes (the above, unbuffered output, the repo on
   PYTHONPATH).
 - ``launch``: start a node (``python -m deform_sim_ros.nodes.<name>`` or any argv) in its own
@@ -28,12 +30,29 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-DOMAIN_RANGE = range(10, 100)
+
+
+def _domain_range() -> range:
+    text = os.environ.get("DEFORM_SIM_TEST_DOMAINS", "")
+    if not text:
+        return range(10, 100)
+    lo, _, hi = text.partition("-")
+    try:
+        r = range(int(lo), int(hi or lo) + 1)
+    except ValueError:
+        raise pytest.UsageError(f"DEFORM_SIM_TEST_DOMAINS={text!r}: allowed 'LO-HI', domain ids 0-232") from None
+    if not r or r.start < 0 or r.stop > 233:
+        raise pytest.UsageError(f"DEFORM_SIM_TEST_DOMAINS={text!r}: allowed 'LO-HI', domain ids 0-232")
+    return r
+
+
+DOMAIN_RANGE = _domain_range()
 _used_domains: set[int] = set()
 
 
 def domain_id_for(test_id: str) -> int:
-    """A domain in 10–99 from crc32(test id, pid), skipping ids already used in this session."""
+    """A domain in DOMAIN_RANGE (10–99) from crc32(test id, pid), skipping ids already used in
+    this session."""
     n = len(DOMAIN_RANGE)
     base = zlib.crc32(f"{test_id}:{os.getpid()}".encode()) % n
     for i in range(n):
