@@ -2,12 +2,19 @@
 
     demo_session                       # the FEM sphere, 10 s, recorded to bags/demo_<UTC time>
     demo_session --scene flag --seconds 20 --out bags/flag_demo
+    demo_session --namespace /robot1 --params-file my_session.yaml --no-record
 
-Starts, as subprocesses in process groups of their own, ``recorder`` (if the package has it),
-``sim_node`` (scene sphere_fem, or ``--scene sphere|flag``), ``probe_node`` and the operator — by
-default ``virtual_device`` (a modelled hand holding a simulated device, closed loop: it feels the
-force), or with ``--operator operator_demo`` the open-loop script — moving press for the sphere,
-push_flag for the flag (``--motion`` overrides), each with its YAML file from config/. Every
+The graph of ``launch/teleop.launch.py``, with the same options (``--scene --namespace
+--record/--no-record --params-file --use-sim-time --operator --motion``; ``ros2 launch`` is not
+installable here). Starts, as subprocesses in process groups of their own, ``recorder`` (if the
+package has it), ``sim_node`` (scene sphere_fem, or ``--scene sphere|flag``), ``probe_node`` and
+the operator — by default ``virtual_device`` (a modelled hand holding a simulated device, closed
+loop: it feels the force), or with ``--operator operator_demo`` the open-loop script — moving
+press for the sphere, push_flag for the flag (``--motion`` overrides), each with its YAML file
+from config/, then ``--params-file`` if given, under ``--namespace`` if given. The recorder
+starts first, and the operator only once the recorder's subscriptions to sim_node's and
+probe_node's topics are matched (its "matched" log lines): the bag then holds the session from
+rest, and ``deform-sim bag resim`` reproduces it exactly. Every
 process gets ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and one ROS_DOMAIN_ID: the
 caller's if set, else one picked from 200–229 by pid. A small listener node of its own counts
 the messages per topic, the peak |force| on /probe/wrench and /operator/force_feedback, and
@@ -22,6 +29,7 @@ import argparse
 import importlib.util
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -33,6 +41,16 @@ from pathlib import Path
 
 SESSION_TOPICS = ["/operator/pose", "/probe/pose", "/probe/wrench", "/operator/force_feedback",
                   "/deformable/mesh", "/deformable/probe_applied", "/diagnostics"]
+GLOBAL_TOPICS = {"/diagnostics", "/clock"}      # not moved by a namespace
+# what sim_node and probe_node publish: the recorder must be matched to these before the operator
+# starts (operator/pose is the operator's own and is picked up when it appears)
+MATCH_BEFORE_OPERATOR = [t for t in SESSION_TOPICS if t != "/operator/pose"]
+NAMESPACE_RE = re.compile(r"^(/[A-Za-z_][A-Za-z0-9_]*)+$")
+
+
+def in_namespace(topic: str, namespace: str) -> str:
+    """The absolute name of a session topic under ``namespace`` ('' or '/robot1')."""
+    return topic if not namespace or topic in GLOBAL_TOPICS else namespace + topic
 STARTUP_TIMEOUT_S = 90.0
 OPERATORS = ("virtual_device", "operator_demo")
 STOP_TIMEOUT_S = 15.0
@@ -117,7 +135,7 @@ class Child:
 class Listener:
     """The session's own observer: counts per topic, peak forces, sim_node's last diagnostics."""
 
-    def __init__(self):
+    def __init__(self, namespace: str = ""):
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PoseStamped, WrenchStamped
@@ -129,7 +147,7 @@ class Listener:
         self._rclpy = rclpy
         rclpy.init(args=["demo_session"])
         self.node = rclpy.create_node("demo_session_listener")
-        self.counts = {t: 0 for t in SESSION_TOPICS}
+        self.counts = {t: 0 for t in SESSION_TOPICS}      # keyed by the names without the namespace
         self.first_rx: dict[str, float] = {}
         self.peak = {"/probe/wrench": 0.0, "/operator/force_feedback": 0.0}
         self.sim_status: dict[str, str] = {}
@@ -153,7 +171,8 @@ class Listener:
         for t, typ in types.items():
             if t == "/diagnostics":
                 continue
-            self.node.create_subscription(typ, t, counter(t), QoSProfile(depth=100), raw=True)
+            self.node.create_subscription(typ, in_namespace(t, namespace), counter(t), QoSProfile(depth=100),
+                                          raw=True)
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, QoSProfile(depth=50))
         from .ros.executor import make_executor
 
@@ -195,13 +214,29 @@ class Listener:
         self._rclpy.try_shutdown()
 
 
-def _node_argv(module: str, params_file: Path | None, params: dict) -> list[str]:
+def _node_argv(module: str, params_files: list, params: dict, namespace: str = "") -> list[str]:
+    """``python -m deform_sim_ros.nodes.<module> --ros-args [-r __ns:=NS] --params-file F ... -p k:=v ...``:
+    the files in order (a later one wins), then the values, as teleop.launch.py gives them."""
     argv = [sys.executable, "-m", f"deform_sim_ros.nodes.{module}", "--ros-args"]
-    if params_file is not None:
-        argv += ["--params-file", str(params_file)]
+    if namespace:
+        argv += ["-r", f"__ns:={namespace}"]
+    for f in params_files:
+        argv += ["--params-file", str(f)]
     for k, v in params.items():
         argv += ["-p", f"{k}:={v}"]
     return argv
+
+
+def _wait(children: list, ready, what: str, deadline: float) -> None:
+    """Poll ``ready()`` until true; RuntimeError if a child exits or ``deadline`` passes."""
+    while time.monotonic() < deadline:
+        dead = [c for c in children if c.proc.poll() is not None]
+        if dead:
+            raise RuntimeError(f"{dead[0].name} exited with code {dead[0].proc.returncode} during start-up")
+        if ready():
+            return
+        time.sleep(0.05)
+    raise RuntimeError(f"{what} within {STARTUP_TIMEOUT_S:g} s")
 
 
 def parse_args(argv=None):
@@ -211,7 +246,15 @@ def parse_args(argv=None):
                          "Navier sphere), flag, flag_wind, or a scene file")
     ap.add_argument("--seconds", type=float, default=10.0, help="session length after start-up, s (default 10)")
     ap.add_argument("--out", default=None, help="bag directory (default bags/demo_<UTC time>)")
-    ap.add_argument("--no-record", action="store_true", help="do not start the recorder")
+    ap.add_argument("--record", action=argparse.BooleanOptionalAction, default=True,
+                    help="start the recorder first (default; --no-record: do not)")
+    ap.add_argument("--namespace", default="",
+                    help="namespace of the whole graph, e.g. /robot1 (/diagnostics and /clock stay global)")
+    ap.add_argument("--params-file", default=None,
+                    help="parameters file for sim_node, probe_node and the operator (/**/node_name: blocks), "
+                         "applied after each node's own config/<node>.yaml")
+    ap.add_argument("--use-sim-time", action="store_true",
+                    help="every node on /clock, which sim_node publishes (its simulated time)")
     ap.add_argument("--motion", default="auto", help="operator motion: auto, press, stroke, push_flag, hold")
     ap.add_argument("--operator", default="virtual_device", choices=OPERATORS,
                     help="virtual_device (default: a hand-held device that feels the force) or operator_demo "
@@ -224,6 +267,10 @@ def parse_args(argv=None):
         ap.error(f"--mesh-rate {a.mesh_rate}: allowed a finite number >= 0 (Hz)")
     if not (a.seconds > 0 and math.isfinite(a.seconds)):
         ap.error(f"--seconds {a.seconds}: allowed > 0")
+    if a.namespace and not NAMESPACE_RE.match(a.namespace):
+        ap.error(f"--namespace {a.namespace!r}: allowed '' or /name[/name...] (letters, digits, _)")
+    if a.params_file is not None and not Path(a.params_file).is_file():
+        ap.error(f"--params-file {a.params_file}: allowed an existing file")
     return a
 
 
@@ -238,37 +285,48 @@ def main(argv=None) -> int:
     print(f"demo_session: scene {a.scene}, {a.seconds:g} s, ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']} (loopback only), "
           f"logs in {log_dir}", flush=True)
 
-    record = not a.no_record and importlib.util.find_spec("deform_sim_ros.nodes.recorder") is not None
-    if not a.no_record and not record:
+    record = a.record and importlib.util.find_spec("deform_sim_ros.nodes.recorder") is not None
+    if a.record and not record:
         print("demo_session: warning: deform_sim_ros.nodes.recorder is not available; not recording", flush=True)
-    listener = Listener()
+    listener = Listener(a.namespace)
     children: list[Child] = []
     failed = False
     t_start = None
+    ns = a.namespace
+    extra = [a.params_file] if a.params_file else []
+    sim_time = {"use_sim_time": "true"} if a.use_sim_time else {}
+
+    def files(own: str) -> list:
+        return [config_file(own)] + extra
+
     try:
-        if record:
-            topics = "[" + ",".join(f"'{t}'" for t in SESSION_TOPICS) + "]"
-            children.append(Child("recorder", _node_argv("recorder", None, {
-                "output": out, "topics": topics, "custom_data": f"['scene={a.scene}','source=demo_session']"}),
-                env, log_dir))
-        sim_params = {"scene": a.scene} if a.mesh_rate is None else {"scene": a.scene, "mesh_rate_hz": a.mesh_rate}
-        children.append(Child("sim_node", _node_argv("sim_node", config_file("sim_node.yaml"), sim_params),
-                              env, log_dir))
-        children.append(Child("probe_node", _node_argv("probe_node", config_file("probe.yaml"), {}), env, log_dir))
-        children.append(Child(a.operator, _node_argv(a.operator, config_file(f"{a.operator}.yaml"),
-                                                     {"scene": a.scene, "motion": a.motion, "duration_s": 0.0}),
-                              env, log_dir))
         deadline = time.monotonic() + STARTUP_TIMEOUT_S
-        while time.monotonic() < deadline:
-            dead = [c for c in children if c.proc.poll() is not None]
-            if dead:
-                raise RuntimeError(f"{dead[0].name} exited with code {dead[0].proc.returncode} during start-up")
-            if listener.counts["/operator/force_feedback"] > 0 and listener.counts["/probe/wrench"] > 0 \
-                    and listener.counts["/operator/pose"] > 0:
-                break
-            time.sleep(0.05)
-        else:
-            raise RuntimeError(f"no force feedback flowing within {STARTUP_TIMEOUT_S:g} s")
+        if record:      # first, so that it is matched to sim_node's and probe_node's topics in time
+            topics = "[" + ",".join(f"'{t.lstrip('/') if t not in GLOBAL_TOPICS else t}'" for t in SESSION_TOPICS) + "]"
+            rec = Child("recorder", _node_argv("recorder", [], {
+                "output": out, "topics": topics, "discovery_period_s": 0.2,
+                "custom_data": f"['scene={a.scene}','source=demo_session']", **sim_time}, ns), env, log_dir)
+            children.append(rec)
+            _wait(children, lambda: "recording to" in rec.text(), "the recorder did not start", deadline)
+        sim_params = {"scene": a.scene, **sim_time}
+        if a.mesh_rate is not None:
+            sim_params["mesh_rate_hz"] = a.mesh_rate
+        if a.use_sim_time:
+            sim_params["publish_clock"] = "true"
+        children.append(Child("sim_node", _node_argv("sim_node", files("sim_node.yaml"), sim_params, ns),
+                              env, log_dir))
+        children.append(Child("probe_node", _node_argv("probe_node", files("probe.yaml"), dict(sim_time), ns),
+                              env, log_dir))
+        if record:      # the bag holds the session from rest: every publisher matched before the operator moves
+            wanted = [f"matched {in_namespace(t, ns)} " for t in MATCH_BEFORE_OPERATOR]
+            _wait(children, lambda: all(w in rec.text() for w in wanted),
+                  "the recorder was not matched to sim_node's and probe_node's topics", deadline)
+        children.append(Child(a.operator, _node_argv(a.operator, files(f"{a.operator}.yaml"),
+                                                     {"scene": a.scene, "motion": a.motion, "duration_s": 0.0,
+                                                      **sim_time}, ns),
+                              env, log_dir))
+        _wait(children, lambda: listener.counts["/operator/force_feedback"] > 0 and listener.counts["/probe/wrench"] > 0
+              and listener.counts["/operator/pose"] > 0, "no force feedback flowing", deadline)
         listener.reset_counts()
         t_start = time.monotonic()
         print(f"demo_session: running for {a.seconds:g} s ...", flush=True)
@@ -307,7 +365,7 @@ def _print_summary(a, bag, elapsed, counts, peak, sim_status, children):
     print(f"{'topic':<30}{'messages':>10}{'rate /s':>10}")
     for t in SESSION_TOPICS:
         rate = counts[t] / elapsed if elapsed > 0 else float("nan")
-        print(f"{t:<30}{counts[t]:>10}{rate:>10.1f}")
+        print(f"{in_namespace(t, a.namespace):<30}{counts[t]:>10}{rate:>10.1f}")
     rate = sim_status.get("achieved_rate_hz", "n/a")
     print(f"achieved physics rate: {rate} Hz (target {sim_status.get('target_rate_hz', '?')} Hz, "
           f"tick period p99 {sim_status.get('period_p99_ms', '?')} ms, "

@@ -55,16 +55,36 @@ def test_sphere_session_runs_records_and_prints_a_summary(ros_env, ros_domain, t
     assert "nodes: recorder ok, sim_node ok, probe_node ok, virtual_device ok" in r.stdout
     assert (bag / "metadata.yaml").is_file() and list(bag.glob("*.mcap"))
     assert _session_processes(ros_domain) == []
+    # the recorder was matched before the operator started: the bag holds the session from rest
+    # and re-simulates bit for bit
+    from deform_sim_ros.bag.resim import resimulate
+
+    res = resimulate(bag)
+    assert res.scene == "sphere_fem" and not res.approximate, res.report()
+    assert not [n for n in res.notes if "mid-session" in n], res.report()
+    assert res.compared > 500 and res.max_diff == 0.0, res.report()
 
 
-def test_flag_session_without_recording_with_the_open_loop_operator(ros_env, ros_domain, tmp_path):
-    r = _run(ros_env, tmp_path, "--scene", "flag", "--seconds", "4", "--no-record", "--operator", "operator_demo")
+def test_flag_session_in_a_namespace_with_a_params_file_without_recording_open_loop(ros_env, ros_domain, tmp_path):
+    session = tmp_path / "session.yaml"                              # applied after config/probe.yaml
+    session.write_text("/**/probe_node:\n  ros__parameters:\n    max_force_n: 0.5\n")
+    r = _run(ros_env, tmp_path, "--scene", "flag", "--seconds", "4", "--no-record", "--operator", "operator_demo",
+             "--namespace", "/robot1", "--params-file", str(session))
     assert r.returncode == 0, r.stdout + r.stderr
     assert "scene flag" in r.stdout and "bag: not recorded" in r.stdout
     assert "nodes: sim_node ok, probe_node ok, operator_demo ok" in r.stdout
-    peak = re.search(r"peak force: ([\d.]+) N on /probe/wrench", r.stdout)
+    counts = dict(re.findall(r"^(/\S+)\s+(\d+)\s", r.stdout, re.M))
+    assert int(counts["/robot1/probe/wrench"]) > 0 and int(counts["/diagnostics"]) > 0   # moved / global
+    peak = re.search(r"peak force: ([\d.]+) N on /probe/wrench .* ([\d.]+) N on /operator/force_feedback", r.stdout)
     assert peak and float(peak.group(1)) > 0                          # push_flag met the cloth
+    assert float(peak.group(2)) <= 0.5 + 1e-9                         # the params file's max_force_n
     assert _session_processes(ros_domain) == []
+
+
+def test_bad_options_exit_2(ros_env, tmp_path):
+    for args in (["--namespace", "robot1"], ["--params-file", str(tmp_path / "missing.yaml")]):
+        r = _run(ros_env, tmp_path, *args, timeout=60)
+        assert r.returncode == 2 and args[0] in r.stderr, r.stderr
 
 
 def test_a_node_that_fails_makes_the_session_fail(ros_env, ros_domain, tmp_path):

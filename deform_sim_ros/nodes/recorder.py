@@ -28,9 +28,11 @@ poll's messages (all topics) are sorted on log time before they go to the writer
 window (reorder_window_s) orders what one poll cannot see: the file holds messages in
 non-decreasing log time. The subscription QoS
 follows the publishers (reliable only if all offer reliable, transient_local only if all do),
-and their offered profiles are stored, as rosbag2 does. SIGINT or SIGTERM closes the bag
-(summary, footer, metadata.yaml) and exits 0 with a one-line summary on stdout: the signals only
-set a flag (deform_sim_ros.ros.shutdown), which the spin loop reads every 50 ms.
+and their offered profiles are stored, as rosbag2 does. The log says ``recording TOPIC`` when it
+subscribes and ``matched TOPIC`` when that subscription is matched to a publisher. SIGINT or
+SIGTERM closes the bag (summary, footer, metadata.yaml) and exits 0 with a one-line summary on
+stdout: the signals only set a flag (deform_sim_ros.ros.shutdown), which the spin loop reads
+every 50 ms.
 """
 import importlib
 import sys
@@ -142,6 +144,7 @@ class Recorder(Node):
         self._reorder_window_s = float(p["reorder_window_s"])
         self._out_of_order_reported = 0
         self._subs = {}      # topic -> (subscription, message class) or None (skipped)
+        self._unmatched = {}  # topic -> subscription not yet matched to a publisher
         # Subscriptions live on a second node that no executor spins: a steady timer takes
         # every queued message from all of them, so a 1 kHz topic costs one take per
         # message, not one executor round per message.
@@ -205,6 +208,7 @@ class Recorder(Node):
                 continue
             sub = self._sub_node.create_subscription(cls, name, _never_called, qos, raw=True)
             self._subs[name] = (sub, cls)
+            self._unmatched[name] = sub
             self.get_logger().info(f"recording {name} [{type_name}] "
                                    f"{'reliable' if reliable else 'best_effort'}")
 
@@ -219,6 +223,8 @@ class Recorder(Node):
         queue_depth per topic per call), sort it on log time and write it. Log time: the
         DDS receive time (system clock, ns), or the node clock under use_sim_time."""
         stamp, batch = self._stamp, DRAIN_ROUNDS * self.queue_depth
+        if self._unmatched:
+            self._report_matches()
         taken = []
         for topic, entry in list(self._subs.items()):
             if entry is None:
@@ -242,6 +248,16 @@ class Recorder(Node):
                 f"{late} message(s) so far came after their place in the file (later than "
                 f"reorder_window_s {self._reorder_window_s} s and the open chunk) and were "
                 "written out of log-time order; a larger reorder_window_s avoids that")
+
+    def _report_matches(self):
+        """Log "matched TOPIC" once a subscription is matched to a publisher: from then on that
+        publisher's messages are recorded (demo_session waits for these lines before it starts
+        the operator, so that its bag holds the session from rest)."""
+        for name, sub in list(self._unmatched.items()):
+            n = sub.get_publisher_count()
+            if n > 0:
+                del self._unmatched[name]
+                self.get_logger().info(f"matched {name} ({n} publisher{'s' if n > 1 else ''})")
 
     @staticmethod
     def _policy(value, enum_cls):
