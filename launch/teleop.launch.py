@@ -1,0 +1,90 @@
+"""The teleoperation session graph: sim_node, probe_node, the operator and, optionally, the recorder.
+
+    ros2 launch deform_sim_ros teleop.launch.py
+    ros2 launch deform_sim_ros teleop.launch.py scene:=flag operator:=operator_demo record:=true
+    ros2 launch deform_sim_ros teleop.launch.py namespace:=/robot1 params_file:=/path/session.yaml
+
+Arguments (``ros2 launch deform_sim_ros teleop.launch.py --show-args``):
+
+- ``scene``        the body, for sim_node and for the operator's motion (default sphere_fem)
+- ``namespace``    pushes the whole graph, e.g. /robot1 (topics are relative; /diagnostics and
+                   /clock stay global)
+- ``record``       true: the recorder too, started first, bag in ``bag`` (default false)
+- ``params_file``  a parameters file for sim_node, probe_node and the operator (``/**/node_name:``
+                   blocks, a ``/**:`` block for all), applied after each node's own
+                   config/<node>.yaml (default: none)
+- ``use_sim_time`` true: every node runs on /clock, which sim_node then publishes (its simulated
+                   time, from 0) (default false)
+- ``operator``     virtual_device (closed loop, default) or operator_demo (open loop)
+- ``motion``       the operator's script: auto, press, stroke, push_flag, hold (default auto)
+- ``bag``          the recorder's output directory (default: bags/session_<UTC time>)
+
+On a machine without ``ros2 launch`` the same graph is ``demo_session`` (deform_sim_ros/demo.py),
+which takes the same options (``--scene --namespace --record/--no-record --params-file
+--use-sim-time --operator --motion --out``) and also waits until the recorder's subscriptions are
+matched before it starts the operator, so that its bag re-simulates exactly.
+"""
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument
+from launch.conditions import IfCondition
+from launch.substitutions import EqualsSubstitution, IfElseSubstitution, LaunchConfiguration, PathJoinSubstitution
+from launch_ros.actions import Node
+from launch_ros.substitutions import FindPackageShare
+
+PACKAGE = "deform_sim_ros"
+OPERATORS = ("virtual_device", "operator_demo")
+
+
+def generate_launch_description():
+    scene = LaunchConfiguration("scene")
+    namespace = LaunchConfiguration("namespace")
+    record = LaunchConfiguration("record")
+    params_file = LaunchConfiguration("params_file")
+    use_sim_time = LaunchConfiguration("use_sim_time")
+    operator = LaunchConfiguration("operator")
+    motion = LaunchConfiguration("motion")
+    bag = LaunchConfiguration("bag")
+    config = PathJoinSubstitution([FindPackageShare(PACKAGE), "config"])
+
+    def parameters(own, **values):
+        """The node's own file, then params_file (the own file again when none is given: loading
+        a file twice changes nothing), then the launch's values."""
+        own_file = PathJoinSubstitution([config, own])
+        session_file = IfElseSubstitution(EqualsSubstitution(params_file, ""),
+                                          if_value=own_file, else_value=params_file)
+        return [own_file, session_file, dict(values, use_sim_time=use_sim_time)]
+
+    def node(executable, own, condition=None, **values):
+        return Node(package=PACKAGE, executable=executable, namespace=namespace, output="screen",
+                    parameters=parameters(own, **values), condition=condition)
+
+    return LaunchDescription([
+        DeclareLaunchArgument("scene", default_value="sphere_fem",
+                              description="scene: a shipped name (config/<name>.yaml) or a scene file"),
+        DeclareLaunchArgument("namespace", default_value="",
+                              description="namespace of the whole graph, e.g. /robot1"),
+        DeclareLaunchArgument("record", default_value="false", choices=["true", "false"],
+                              description="start the recorder (first) as well"),
+        DeclareLaunchArgument("params_file", default_value="",
+                              description="parameters file for the nodes (/**/node_name: blocks), "
+                                          "applied after each node's own config/<node>.yaml"),
+        DeclareLaunchArgument("use_sim_time", default_value="false", choices=["true", "false"],
+                              description="every node on /clock, published by sim_node (simulated time)"),
+        DeclareLaunchArgument("operator", default_value="virtual_device", choices=list(OPERATORS),
+                              description="virtual_device (closed loop) or operator_demo (open loop)"),
+        DeclareLaunchArgument("motion", default_value="auto",
+                              description="operator motion: auto, press, stroke, push_flag, hold"),
+        DeclareLaunchArgument("bag", default_value="",
+                              description="recorder output directory (empty: bags/session_<UTC time>)"),
+        # the recorder first: it subscribes to each topic as its publisher appears
+        Node(package=PACKAGE, executable="recorder", namespace=namespace, output="screen",
+             condition=IfCondition(record),
+             parameters=[{"output": bag, "use_sim_time": use_sim_time,
+                          "custom_data": [["scene=", scene], "source=teleop.launch.py"]}]),
+        node("sim_node", "sim_node.yaml", scene=scene, publish_clock=use_sim_time),
+        node("probe_node", "probe.yaml"),
+        node("virtual_device", "virtual_device.yaml", IfCondition(EqualsSubstitution(operator, "virtual_device")),
+             scene=scene, motion=motion),
+        node("operator_demo", "operator_demo.yaml", IfCondition(EqualsSubstitution(operator, "operator_demo")),
+             scene=scene, motion=motion),
+    ])
