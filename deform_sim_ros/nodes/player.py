@@ -49,6 +49,7 @@ from .recorder import message_class
 
 EXIT_ERROR = 2
 CLOCK_LEAD_S = 0.2  # s between the first /clock and the first message of a pass
+ACK_SLICE_S = 0.05  # s: wait_for_acks looks at running() this often
 
 
 class PlayerError(ValueError):
@@ -194,12 +195,18 @@ class Playback:
 
     def wait_for_acks(self, timeout_s: float) -> bool:
         """Wait until reliable subscribers acknowledged everything (else the last messages
-        may die with the process); True when all did within timeout_s in total."""
+        may die with the process); True when all did within timeout_s in total. Waits in
+        slices of ACK_SLICE_S, so that a stop (``running()`` false) ends it at once."""
         deadline = time.monotonic() + timeout_s
         ok = True
         for pub in self.publishers.values():
-            left = max(0.0, deadline - time.monotonic())
-            ok = pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))) and ok
+            while True:
+                left = max(0.0, deadline - time.monotonic())
+                if pub.wait_for_all_acked(Duration(nanoseconds=int(min(left, ACK_SLICE_S) * 1e9))):
+                    break
+                if left <= ACK_SLICE_S or not self.running():
+                    ok = False
+                    break
         return ok
 
 
