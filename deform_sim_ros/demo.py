@@ -21,7 +21,8 @@ the messages per topic, the peak |force| on /probe/wrench and /operator/force_fe
 reads sim_node's /diagnostics. The session clock starts when force feedback flows; after
 ``--seconds`` everything is stopped with SIGINT (operator first, recorder last), SIGKILL for a
 group that does not end within 15 s, and a summary is printed. Exit code 0, or 1 if a node
-crashed or did not come up (its log is printed), 2 for bad arguments.
+crashed or did not come up (its log is printed), 2 for bad arguments. SIGINT or SIGTERM stops the
+session as its end does (nodes stopped in the same order, summary, exit code 0).
 """
 from __future__ import annotations
 
@@ -145,7 +146,9 @@ class Listener:
         from .ros import cdr
 
         self._rclpy = rclpy
-        rclpy.init(args=["demo_session"])
+        from rclpy.signals import SignalHandlerOptions
+
+        rclpy.init(args=["demo_session"], signal_handler_options=SignalHandlerOptions.NO)   # main()'s handlers
         self.node = rclpy.create_node("demo_session_listener")
         self.counts = {t: 0 for t in SESSION_TOPICS}      # keyed by the names without the namespace
         self.first_rx: dict[str, float] = {}
@@ -227,9 +230,21 @@ def _node_argv(module: str, params_files: list, params: dict, namespace: str = "
     return argv
 
 
+class Interrupted(Exception):
+    """SIGINT or SIGTERM reached demo_session (deform_sim_ros.ros.shutdown's flag)."""
+
+
+def _check_signal() -> None:
+    from .ros import shutdown
+
+    if shutdown.requested():
+        raise Interrupted()
+
+
 def _wait(children: list, ready, what: str, deadline: float) -> None:
     """Poll ``ready()`` until true; RuntimeError if a child exits or ``deadline`` passes."""
     while time.monotonic() < deadline:
+        _check_signal()
         dead = [c for c in children if c.proc.poll() is not None]
         if dead:
             raise RuntimeError(f"{dead[0].name} exited with code {dead[0].proc.returncode} during start-up")
@@ -276,6 +291,9 @@ def parse_args(argv=None):
 
 def main(argv=None) -> int:
     a = parse_args(argv)
+    from .ros import shutdown
+
+    shutdown.install()      # SIGINT/SIGTERM: stop the session like its end (never an exception mid-cleanup)
     env = session_env()
     os.environ.update({k: env[k] for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID")})
     os.environ.pop("ROS_STATIC_PEERS", None)
@@ -334,11 +352,12 @@ def main(argv=None) -> int:
             dead = [c for c in children if c.proc.poll() is not None]
             if dead:
                 raise RuntimeError(f"{dead[0].name} exited with code {dead[0].proc.returncode} during the session")
+            _check_signal()
             time.sleep(0.05)
     except RuntimeError as e:
         print(f"demo_session: error: {e}", flush=True)
         failed = True
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, Interrupted):
         print("demo_session: interrupted", flush=True)
     finally:
         elapsed = time.monotonic() - t_start if t_start is not None else 0.0

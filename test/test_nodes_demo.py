@@ -94,3 +94,29 @@ def test_a_node_that_fails_makes_the_session_fail(ros_env, ros_domain, tmp_path)
     assert re.search(r"(sim_node|virtual_device) exited with code 2 during start-up", r.stdout)
     assert "crashed (exit code 2)" in r.stdout and "'scene' = 'no_such_scene'" in r.stdout
     assert _session_processes(ros_domain) == []
+
+
+def test_sigterm_ends_the_session_as_its_end_does(ros_env, ros_domain, tmp_path):
+    """SIGTERM (as SIGINT) stops the nodes in order, prints the summary, exits 0, leaves nothing."""
+    import signal
+    import time
+
+    log = tmp_path / "demo.log"
+    with open(log, "w") as out:
+        p = subprocess.Popen([sys.executable, "-m", "deform_sim_ros.demo", "--log-dir", str(tmp_path / "logs"),
+                              "--seconds", "120", "--no-record", "--operator", "operator_demo"],
+                             env=ros_env, cwd=tmp_path, stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 180
+        while "running for" not in log.read_text() and time.monotonic() < deadline and p.poll() is None:
+            time.sleep(0.1)
+        assert "running for" in log.read_text(), log.read_text()
+        os.kill(p.pid, signal.SIGTERM)
+        assert p.wait(timeout=30) == 0, log.read_text()
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait(timeout=10)
+    text = log.read_text()
+    assert "demo_session: interrupted" in text and "nodes: sim_node ok, probe_node ok, operator_demo ok" in text
+    assert _session_processes(ros_domain) == []
