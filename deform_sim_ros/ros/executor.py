@@ -73,7 +73,10 @@ def run_node(factory: Callable[[], object], args=None, bad_input: tuple[type, ..
     code = 0
     try:
         node = factory()
-        if not shutdown.requested():        # a signal while it was being built: straight out
+        if shutdown.requested():            # a signal while it was being built: straight out, said so
+            print(f"[INFO] {node.get_name()}: {shutdown.describe()} while starting; stopped before ready",
+                  file=sys.stderr, flush=True)
+        else:
             executor = make_executor(getattr(node, "executor_kind", "events"))
             executor.add_node(node)
             if hasattr(node, "start"):

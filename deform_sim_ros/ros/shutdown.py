@@ -47,6 +47,11 @@ def received() -> list[int]:
     return list(_received)
 
 
+def describe() -> str:
+    """'SIGINT', 'SIGTERM', 'SIGINT, SIGTERM', ... : the signals received (for a log line)."""
+    return ", ".join(signal.Signals(s).name for s in _received) or "no signal"
+
+
 def wait(timeout: float | None = None) -> bool:
     """Block until a stop is requested (True) or ``timeout`` s pass (False).
 
