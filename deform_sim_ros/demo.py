@@ -41,7 +41,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 SESSION_TOPICS = ["/operator/pose", "/probe/pose", "/probe/wrench", "/operator/force_feedback",
-                  "/deformable/mesh", "/deformable/probe_applied", "/diagnostics"]
+                  "/deformable/mesh", "/deformable/probe_applied", "/deformable/time_anchor", "/diagnostics"]
 GLOBAL_TOPICS = {"/diagnostics", "/clock"}      # not moved by a namespace
 # what sim_node and probe_node publish: the recorder must be matched to these before the operator
 # starts (operator/pose is the operator's own and is picked up when it appears)
@@ -141,6 +141,7 @@ class Listener:
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PoseStamped, WrenchStamped
         from rclpy.qos import QoSProfile
+        from std_msgs.msg import Float64MultiArray
         from visualization_msgs.msg import Marker
 
         from .ros import cdr
@@ -158,7 +159,8 @@ class Listener:
         self._lock = threading.Lock()
         types = {"/operator/pose": PoseStamped, "/probe/pose": PoseStamped, "/probe/wrench": WrenchStamped,
                  "/operator/force_feedback": WrenchStamped, "/deformable/mesh": Marker,
-                 "/deformable/probe_applied": PoseStamped, "/diagnostics": DiagnosticArray}
+                 "/deformable/probe_applied": PoseStamped, "/deformable/time_anchor": Float64MultiArray,
+                 "/diagnostics": DiagnosticArray}
         decode = cdr.decode_stamped_vector
 
         def counter(topic):
