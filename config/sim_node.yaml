@@ -13,3 +13,5 @@
     spin_window_us: 200.0            # µs of yield-wait before each physics deadline (jitter vs CPU)
     realtime_priority: 0             # SCHED_FIFO priority of the physics thread (0: off; needs CAP_SYS_NICE)
     executor: events                 # events | single
+    max_stamp_lag_ms: 4.0            # ms; stamps further behind ROS time re-anchor (honest time)
+    publish_local_model: true        # probe/local_model after every tick (probe_node renders it per pose)

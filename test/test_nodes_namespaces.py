@@ -18,7 +18,8 @@ HOLD_Z = TOP + 0.05         # robot2's operator holds here (clearance 0.05 m); r
 NS = 1_000_000_000
 
 DESIGN_TOPICS = {"/operator/pose", "/probe/pose", "/probe/wrench", "/operator/force_feedback",
-                 "/deformable/mesh", "/deformable/probe_applied", "/diagnostics"}
+                 "/deformable/mesh", "/deformable/probe_applied", "/deformable/time_anchor",
+                 "/probe/local_model", "/diagnostics"}
 ROS_OWN_TOPICS = {"/rosout", "/parameter_events"}
 DESIGN_SERVICES = {"/deformable/reset", "/sim_node/reset", "/probe_node/clutch"}
 
