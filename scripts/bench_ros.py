@@ -31,7 +31,11 @@ C. Force at transport speed (issue 9's goals), in one run with the demo's load (
    /deformable/probe_applied → the /probe/wrench of that step), RMS over the press and the stroke
    / peak |F|. Then the same with a level-5 sphere (10,242 vertices; its physics is slower than
    1 kHz here): the feedback rate at the device vs the physics' real-time factor.
-   ``--json FILE`` writes table C's figures.
+   ``--json FILE`` writes table C's figures. A control: with ``BENCH_ECHO_STREAMS=3`` the echo
+   node also subscribes probe_node's two other 1 kHz streams (probe/local_model, probe/wrench)
+   and ignores them; that did not slow it (echo p50 0.599 / 0.558 ms with them, 0.599 / 0.822 ms
+   without, alternating runs at load 1.7–3.2), so the extra streams are not what makes
+   probe_node's p50 longer.
 
 Every process runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and one ROS_DOMAIN_ID (the
 caller's, else 100–149 by pid). Numbers depend on the load of the machine: run it on a quiet one.
@@ -284,6 +288,10 @@ def echo_node_main():
         sec, nsec, _fid, v = cdr.decode_stamped_vector(buf, 7)
         pub.publish(enc.encode((sec, nsec), (v[0], v[1], v[2], 0.0, 0.0, 0.0)))
     node.create_subscription(PoseStamped, "/bench/echo_in", on_pose, qos.HAPTIC_SUB, raw=True)
+    if os.environ.get("BENCH_ECHO_STREAMS") == "3":     # probe_node's other two 1 kHz streams, ignored
+        from std_msgs.msg import Float64MultiArray
+        node.create_subscription(Float64MultiArray, "/probe/local_model", lambda b: None, qos.HAPTIC_SUB, raw=True)
+        node.create_subscription(WrenchStamped, "/probe/wrench", lambda b: None, qos.HAPTIC_SUB, raw=True)
     ex = make_executor("events")
     ex.add_node(node)
     print("echo ready", flush=True)

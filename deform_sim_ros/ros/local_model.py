@@ -79,28 +79,30 @@ class LocalContactModel:
                v_max: float | None = None) -> None:
         """The simulation's result at time ``t`` (s): contact flag, normal (3,), signed depth δ₀
         (m), force (3,) N, for the tool centre ``device`` (3,) m; ``v_max`` the proxy's speed
-        limit (m/s) if it changed."""
-        f0 = np.asarray(force, dtype=float)
-        x0 = np.asarray(device, dtype=float)
-        n = np.asarray(normal, dtype=float)
-        if not (np.all(np.isfinite(f0)) and np.all(np.isfinite(x0)) and np.all(np.isfinite(n))
-                and math.isfinite(depth) and math.isfinite(t)):
-            self.t, self.active, self.f0, self.n = float(t) if math.isfinite(t) else -math.inf, False, np.zeros(3), np.zeros(3)
+        limit (m/s) if it changed. Plain floats: it runs at every physics tick (~3 µs)."""
+        fx, fy, fz = float(force[0]), float(force[1]), float(force[2])
+        x0 = (float(device[0]), float(device[1]), float(device[2]))
+        nx, ny, nz = float(normal[0]), float(normal[1]), float(normal[2])
+        depth, t = float(depth), float(t)
+        if not all(math.isfinite(c) for c in (fx, fy, fz, *x0, nx, ny, nz, depth, t)):
+            self.t = t if math.isfinite(t) else -math.inf
+            self.active, self.f0, self.n = False, np.zeros(3), np.zeros(3)
             return                                      # renders zero (f0 = 0, no plane)
-        self.t = float(t)
+        self.t = t
         self.active = bool(active)
-        self.f0 = f0.astype(float).copy()
-        self.x0 = x0.astype(float).copy()
-        nn = float(np.linalg.norm(n))
-        self.n = n / nn if nn > 0 else np.zeros(3)
-        self.depth = min(float(depth), self.depth_max)
+        self.f0 = np.array((fx, fy, fz))
+        self.x0 = np.array(x0)
+        nn = math.sqrt(nx * nx + ny * ny + nz * nz)
+        self.n = np.array((nx / nn, ny / nn, nz / nn)) if nn > 0 else np.zeros(3)
+        self.depth = min(depth, self.depth_max)
         if self.active and self.depth == 0.0:
             self.n = np.zeros(3)                        # in contact without a depth (a cloth): hold F₀
         if v_max is not None and v_max > 0:
             self.v_max = float(v_max)
-        fn = float(self.f0 @ self.n)
+        n = self.n
+        fn = fx * n[0] + fy * n[1] + fz * n[2]
         if self.active and self.depth >= self.depth_floor and fn > 0:
-            self.stiffness = fn / self.depth ** self.exponent
+            self.stiffness = float(fn / self.depth ** self.exponent)
         self.updates += 1
 
     def render(self, t: float, x) -> np.ndarray:
