@@ -87,6 +87,10 @@ def test_freezes_re_anchor_the_stamps_once_per_event_and_the_recording_still_res
     # (at this subscriber a reliable retransmission arrives late with its old stamp: the median)
     assert np.median(lag) < 0.005, np.median(lag)
 
+    # the warnings so far, then a report made after them: a loaded machine may add events of its own
+    warned_before = sim.text().count("physics behind ROS time")
+    n_reports = len(diag)
+    wait_until(lambda: len(diag) >= n_reports + 2, 10, what="two more /diagnostics reports")
     st, v = _status(graph.snapshot(diag))
     assert st is not None
     # sim_node's own measure, as each wrench is stamped: p99 of ROS time − stamp, last 4096
@@ -99,9 +103,12 @@ def test_freezes_re_anchor_the_stamps_once_per_event_and_the_recording_still_res
               if st.name.startswith("sim_node") and st.level == DiagnosticStatus.WARN
               and "real_time_factor" in st.message]
     assert warned, "no /diagnostics WARN with real_time_factor during the freezes"
-    log = sim.text()
-    n_warn = log.count("physics behind ROS time")
-    assert n_warn == int(v["reanchor_events"]), (n_warn, v["reanchor_events"])   # once per event
+    # once per event: no more warnings than events before the report, every event counted by it warned
+    events = int(v["reanchor_events"])
+    assert warned_before <= events, (warned_before, events)
+    wait_until(lambda: sim.text().count("physics behind ROS time") >= events, 5, what="the warnings")
+    n_warn = sim.text().count("physics behind ROS time")
+    assert events <= n_warn, (n_warn, v)
 
     assert sim.stop(signal.SIGINT, timeout=30) == 0, sim.text()[-3000:]
     assert rec.stop(signal.SIGINT, timeout=30) == 0, rec.text()[-3000:]
