@@ -19,6 +19,7 @@ A bag that holds less than was recorded (a truncated file, a file rebuilt by `re
 stale metadata.yaml: `BagReader.incomplete`) is re-simulated as far as it goes, and the report
 says so on `INCOMPLETE bag:` lines; the verdict is about the steps the bag holds.
 """
+import bisect
 import math
 from dataclasses import dataclass, field
 
@@ -124,6 +125,7 @@ def resimulate(bag, scene=None, tolerance=1e-9) -> ResimResult:
     if not wrenches:
         raise ResimError(f"{bag}: {WRENCH_TOPIC} has no messages")
     anchors = _anchors(reader) if ANCHOR_TOPIC in topics else []
+    anchor_stamps = [a[1] for a in anchors]
 
     def node_step(stamp):
         """sim_node's step count s of a stamp, as a float: t_s = t_a + (s − s_a)·dt after the
@@ -131,10 +133,7 @@ def resimulate(bag, scene=None, tolerance=1e-9) -> ResimResult:
         steps); without anchors s_a = 1 at the first wrench."""
         if not anchors:
             return 1.0 + (stamp - wrenches[0][0]) / dt_ns
-        s_a, t_a = anchors[0]
-        for a in anchors:
-            if a[1] <= stamp + dt_ns / 2:
-                s_a, t_a = a
+        s_a, t_a = anchors[max(bisect.bisect_right(anchor_stamps, stamp + dt_ns / 2) - 1, 0)]
         return s_a + (stamp - t_a) / dt_ns
 
     s_first = round(node_step(wrenches[0][0]))

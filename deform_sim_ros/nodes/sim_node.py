@@ -299,7 +299,7 @@ class SimNode(Node):
         sec, nsec = self.stamp_of(s)
         self.pub_anchor.publish(self._anchor_enc.encode((float(s), float(sec), float(nsec), float(skipped))))
 
-    def _keep_time(self):
+    def _keep_time(self, now_ns: int):
         """Honest time, before a tick's wrench goes out: if the step just computed is stamped more
         than max_stamp_lag_ms behind ROS time (the physics fell behind: a busy CPU, a freeze),
         skip whole steps of stamp time so that its stamp is ROS time again, tell the loop to drop
@@ -308,7 +308,7 @@ class SimNode(Node):
         with, which the previous anchor maps to this step). One warning per event (re-anchors
         closer than REANCHOR_EVENT_GAP_S belong to one)."""
         s = self.step_index
-        lag_ns = self.get_clock().now().nanoseconds - self.stamp_ns(s)
+        lag_ns = now_ns - self.stamp_ns(s)
         if lag_ns <= self.p.max_stamp_lag_ms * 1e6:
             return
         m = int(lag_ns // self.dt_ns)
@@ -379,12 +379,13 @@ class SimNode(Node):
             self._diverged(e)
         self.step_time.append(time.perf_counter() - t)
         self.step_index += self.n_sub
+        now_ns = self.get_clock().now().nanoseconds
         if _k == 0:
             self._publish_anchor(self.step_index, 0)
         else:
-            self._keep_time()
+            self._keep_time(now_ns)
         stamp_ns = self.stamp_ns(self.step_index)
-        self.stamp_lag.append((self.get_clock().now().nanoseconds - stamp_ns) * 1e-9)
+        self.stamp_lag.append((now_ns - stamp_ns) * 1e-9)
         stamp = cdr.split_stamp(stamp_ns)
         force = self._safe_force(fx, fy, fz)
         self.pub_wrench.publish(self._wrench_enc.encode(stamp, force))
