@@ -196,20 +196,7 @@ class Graph:
 
         self.rclpy = rclpy
         self.context = Context()
-        # this process plays the operator's device: like probe_node, it must not share memory with
-        # a sim_node that a test freezes (probe_node.avoid_shared_memory_stalls: a send into a
-        # stopped process's shared-memory port waits for it); the processes it starts keep theirs
-        from deform_sim_ros.nodes.probe_node import avoid_shared_memory_stalls
-        saved = os.environ.get("FASTDDS_BUILTIN_TRANSPORTS")
-        set_here = avoid_shared_memory_stalls()
-        try:
-            rclpy.init(context=self.context, domain_id=domain)
-        finally:
-            if set_here:
-                if saved is None:
-                    os.environ.pop("FASTDDS_BUILTIN_TRANSPORTS", None)
-                else:
-                    os.environ["FASTDDS_BUILTIN_TRANSPORTS"] = saved
+        rclpy.init(context=self.context, domain_id=domain)
         self.node = rclpy.create_node("test_graph", context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
