@@ -15,3 +15,4 @@
     executor: events                 # events | single
     max_stamp_lag_ms: 4.0            # ms; stamps further behind ROS time re-anchor (honest time)
     publish_local_model: true        # probe/local_model after every tick (probe_node renders it per pose)
+    mesh_publisher: auto             # thread | process (a child process encodes/publishes the mesh) | auto (process from 20 000 triangles)

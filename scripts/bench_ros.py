@@ -173,12 +173,12 @@ def _pose_bytes(enc, x, y, z):
     return enc.encode((ns // 1_000_000_000, ns % 1_000_000_000), (x, y, z, 0.0, 0.0, 0.0, 1.0))
 
 
-def bench_rate(b: Bench, env, log_dir, seconds, spin_us, rt=0, scene="sphere"):
+def bench_rate(b: Bench, env, log_dir, seconds, spin_us, rt=0, scene="sphere", mesh_publisher="auto"):
     from deform_sim_ros.ros import cdr
     from deform_sim_ros.ros.rate import RateLoop
 
     sim = _start("sim_node", {"scene": scene, "mesh_rate_hz": 30.0, "spin_window_us": spin_us,
-                              "realtime_priority": rt}, env, log_dir)
+                              "realtime_priority": rt, "mesh_publisher": mesh_publisher}, env, log_dir)
     enc = cdr.pose_stamped_encoder("world")
     try:
         b.wait(lambda: len(b.wrench_rx) > 100 and b.probe_pub.get_subscription_count() > 0, 120, "sim_node")
@@ -200,7 +200,9 @@ def bench_rate(b: Bench, env, log_dir, seconds, spin_us, rt=0, scene="sphere"):
         d = reports[-1]
         rates = [float(r["achieved_rate_hz"]) for r in reports if r["achieved_rate_hz"] != "nan"]
         gaps = np.diff(rx) * 1e3
-        return {"scene": scene, "spin_us": spin_us, "rt": d.get("realtime", "?"), "rate": np.mean(rates), "rate_min": np.min(rates),
+        return {"scene": scene, "mesh_publisher": d.get("mesh_publisher", "?"),
+                "recon": float(d.get("mesh_reconstruct_p50_ms", "nan")),
+                "lag99": float(d.get("lag_ms", "nan")), "reanchors": int(d.get("reanchors", 0)), "spin_us": spin_us, "rt": d.get("realtime", "?"), "rate": np.mean(rates), "rate_min": np.min(rates),
                 "p50": float(d["period_p50_ms"]), "p99": float(d["period_p99_ms"]), "max": float(d["period_max_ms"]),
                 "step50": float(d["step_time_p50_ms"]), "step99": float(d["step_time_p99_ms"]),
                 "rx_rate": len(rx) / seconds, "rx_p99": np.percentile(gaps, 99), "rx_max": gaps.max(),
@@ -268,6 +270,34 @@ def bench_latency(b: Bench, env, log_dir, seconds, executor, spin_us, rt=0):
     finally:
         _stop(probe)
         _stop(sim)
+
+
+def mesh_sink_main():
+    """A viewer's stand-in: subscribes /deformable/mesh (the mesh QoS, raw bytes) and, at SIGINT,
+    prints how many frames and bytes it received and their rate."""
+    import rclpy
+    from visualization_msgs.msg import Marker
+
+    from deform_sim_ros.ros import qos
+    from deform_sim_ros.ros.executor import make_executor, spin
+
+    rclpy.init()
+    node = rclpy.create_node("bench_mesh_sink")
+    got = []
+    node.create_subscription(Marker, "/deformable/mesh", lambda b: got.append((time.monotonic(), len(b))),
+                             qos.MESH, raw=True)
+    ex = make_executor("events")
+    ex.add_node(node)
+    print("mesh sink ready", flush=True)
+    try:
+        spin(ex)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        if len(got) > 1:
+            print(f"mesh sink: {len(got)} frames, {got[-1][1]} bytes each, "
+                  f"{(len(got) - 1) / (got[-1][0] - got[0][0]):.2f} Hz", flush=True)
+        rclpy.try_shutdown()
 
 
 def echo_node_main():
@@ -467,6 +497,10 @@ def main(argv=None):
     ap.add_argument("--realtime", type=int, default=0,
                     help="also run each table with sim_node realtime_priority at this SCHED_FIFO priority")
     ap.add_argument("--scenes", default="sphere,sphere_fem", help="scenes for table A (comma-separated)")
+    ap.add_argument("--mesh-publishers", default="auto",
+                    help="table A: sim_node mesh_publisher values to compare, side by side (e.g. thread,process)")
+    ap.add_argument("--mesh-sink", action="store_true",
+                    help="table A: a viewer's stand-in subscribes /deformable/mesh in its own process")
     ap.add_argument("--skip-rate", action="store_true")
     ap.add_argument("--skip-latency", action="store_true")
     ap.add_argument("--skip-transport", action="store_true")
@@ -474,9 +508,12 @@ def main(argv=None):
     ap.add_argument("--no-level5", action="store_true", help="table C without the level-5 sphere")
     ap.add_argument("--json", type=Path, help="write table C's figures here")
     ap.add_argument("--echo-node", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--mesh-sink-node", action="store_true", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.echo_node:
         return echo_node_main()
+    if a.mesh_sink_node:
+        return mesh_sink_main()
     env = _env()
     log_dir = Path(tempfile.mkdtemp(prefix="bench_ros_"))
     load = os.getloadavg()
@@ -485,24 +522,36 @@ def main(argv=None):
     b = Bench()
     try:
         if not a.skip_rate:
-            rows = [bench_rate(b, env, log_dir, a.seconds, float(s), 0, sc)
-                    for sc in a.scenes.split(",") for s in a.spin_windows.split(",")]
+            sink = None
+            if a.mesh_sink:
+                sink = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), "--mesh-sink-node"],
+                                        stdout=open(log_dir / "mesh_sink.log", "w"), stderr=subprocess.STDOUT,
+                                        env=env, start_new_session=True)
+            rows = [bench_rate(b, env, log_dir, a.seconds, float(s), 0, sc, mp)
+                    for sc in a.scenes.split(",") for s in a.spin_windows.split(",")
+                    for mp in a.mesh_publishers.split(",")]
             if a.realtime:
                 rows += [bench_rate(b, env, log_dir, a.seconds, float(s), a.realtime, sc)
                          for sc in a.scenes.split(",") for s in a.spin_windows.split(",")]
             print(f"\nA. sim_node ({a.scenes}), mesh 30 Hz, probe pressing at 1 kHz, {a.seconds:g} s")
             print("   target: >= 1000 Hz sustained, tick period p99 <= 1.5 ms")
-            hdr = (f"{'scene':>11} {'scheduling':>14} {'spin µs':>8} {'rate Hz':>8} {'min Hz':>7} {'per p50':>8} {'per p99':>8} {'per max':>8} "
+            hdr = (f"{'scene':>15} {'mesh pub':>8} {'scheduling':>14} {'spin µs':>8} {'rate Hz':>8} {'min Hz':>7} {'per p50':>8} {'per p99':>8} {'per max':>8} "
                    f"{'step p50':>9} {'step p99':>9} {'rx Hz':>7} {'rx p99':>7} {'rx max':>7} {'mesh Hz':>8} "
-                   f"{'enc ms':>7} {'pub ms':>7} {'CPU %':>6}")
+                   f"{'enc ms':>7} {'pub ms':>7} {'rec ms':>7} {'lag p99':>8} {'re-anc':>7} {'CPU %':>6}")
             print(hdr)
             for r in rows:
-                print(f"{r['scene']:>11} {r['rt']:>14} {r['spin_us']:>8.0f} {r['rate']:>8.1f} {r['rate_min']:>7.1f} {r['p50']:>8.3f} {r['p99']:>8.3f} "
+                print(f"{r['scene']:>15} {r['mesh_publisher']:>8} {r['rt']:>14} {r['spin_us']:>8.0f} {r['rate']:>8.1f} {r['rate_min']:>7.1f} {r['p50']:>8.3f} {r['p99']:>8.3f} "
                       f"{r['max']:>8.2f} {r['step50']:>9.3f} {r['step99']:>9.3f} {r['rx_rate']:>7.1f} "
                       f"{r['rx_p99']:>7.2f} {r['rx_max']:>7.2f} {r['mesh']:>8.1f} {r['mesh_enc']:>7.3f} "
-                      f"{r['mesh_pub']:>7.3f} {r['cpu']:>6.0f}", flush=True)
+                      f"{r['mesh_pub']:>7.3f} {r['recon']:>7.3f} {r['lag99']:>8.2f} {r['reanchors']:>7d} "
+                      f"{r['cpu']:>6.0f}", flush=True)
             print("   per = sim_node tick period (ms, its diagnostics); step = sim.step() (ms); rx = /probe/wrench "
-                  "inter-arrival here (ms); enc/pub = mesh CDR encode / publish (ms); CPU = sim_node, % of one core")
+                  "inter-arrival here (ms); enc/pub = mesh CDR encode / publish (ms, in the mesh process for "
+                  "'process'); rec = positions for a frame (ms, mesh thread); lag p99 = ROS time - stamp (ms); "
+                  "re-anc = stamp re-anchors; CPU = sim_node (not its mesh process), % of one core")
+            if sink is not None:
+                _stop(sink)
+                print("   " + (log_dir / "mesh_sink.log").read_text().strip().splitlines()[-1])
         if not a.skip_latency:
             b.node.destroy_subscription(b.wrench_sub)           # this process listens to feedback only
             rows = [bench_latency(b, env, log_dir, a.seconds, ex, a.latency_spin_window)

@@ -365,6 +365,21 @@ def add_residual_displacement(u, idx, fvec, start, length, rows, blk):
                 u[i, a] += blk[t, a, 0] * fvec[k, 0] + blk[t, a, 1] * fvec[k, 1] + blk[t, a, 2] * fvec[k, 2]
 
 
+@njit(cache=True, nogil=True, fastmath=True)
+def reconstruct_positions(U2, z, X, out):
+    """x = X + Φ z into ``out`` (N,3) m; U2 = Φ as (3N, R), z (R,). No GIL (the mesh thread runs
+    it beside the physics thread) and no BLAS call (a threaded BLAS would spin on the physics
+    thread's core)."""
+    o = out.reshape(-1)
+    x0 = X.reshape(-1)
+    R = z.shape[0]
+    for k in range(o.shape[0]):
+        acc = 0.0
+        for r in range(R):
+            acc += U2[k, r] * z[r]
+        o[k] = x0[k] + acc
+
+
 @njit(cache=True, nogil=True)
 def count_missing(touched, nt, start, free_v):
     """How many of the patch's free vertices have no residual column yet."""
@@ -713,9 +728,27 @@ class ReducedSimulation(Simulation):
         self._sync()
         return super().velocities
 
-    def get_state(self):
-        self._sync()
+    def get_state(self, positions: bool = True):
+        if positions:
+            self._sync()
         return super().get_state()
+
+    def frame(self):
+        """(z, the patch load, the residual store) of this instant: a copy of R floats and four
+        references. The residual store is append-only (a column, once written, never changes, and a
+        grown store is a new array), so the references stay valid while this simulation steps."""
+        st = self._state
+        return (st.modal[0].copy(), st.patch, self._res_start, self._res_len, self._res_rows, self._res_blk)
+
+    def frame_positions(self, frame, out: np.ndarray) -> np.ndarray:
+        """x = X + Φ z + G_res f of a :meth:`frame` into ``out`` (N,3) m, without the GIL: the
+        reconstruction runs beside the physics thread, not in it."""
+        z, patch, start, length, rows, blk = frame
+        reconstruct_positions(self._U3.reshape(-1, self.n_modes), z, self._X, out)
+        if patch is not None:
+            idx, fvec, _ = patch
+            add_residual_displacement(out, idx, fvec, start, length, rows, blk)
+        return out
 
     def set_state(self, state) -> None:
         if getattr(state, "modal", None) is None or state.modal.shape != self._state.modal.shape:

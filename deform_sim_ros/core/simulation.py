@@ -682,8 +682,25 @@ class Simulation:
         if self._implicit is not None:
             self._implicit._prev[:] = 0.0
 
-    def get_state(self) -> State:
+    def get_state(self, positions: bool = True) -> State:
+        """A copy of the state. ``positions=False`` lets a model whose x, v are derived (a reduced
+        one) skip bringing them up to date: for a state that is only set into another simulation of
+        the same scene."""
         return self._state.copy()
+
+    # ------------------------------------------------------------------ frames (mesh publishing)
+    def frame(self):
+        """What :meth:`frame_positions` needs to give this instant's positions later, from another
+        thread, without a lock on this simulation: here a copy of x (N,3) m, one memcpy. Cheap
+        enough for the 1 kHz physics thread; the work of building the positions (a reduced model's
+        reconstruction) is left to whoever calls :meth:`frame_positions`."""
+        return self._state.x.copy()
+
+    def frame_positions(self, frame, out: np.ndarray) -> np.ndarray:
+        """Vertex positions (N,3) m of a :meth:`frame`, written into ``out`` and returned. Safe to
+        call from another thread while this simulation steps."""
+        np.copyto(out, frame)
+        return out
 
     def set_state(self, state: State) -> None:
         if state.x.shape != self._X.shape or state.v.shape != self._X.shape:

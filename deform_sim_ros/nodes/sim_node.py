@@ -31,7 +31,13 @@ applied at the next physics step. Publishes
   and reproduces the wrench sequence bit for bit (docs/architecture.md, "Determinism").
 - ``deformable/mesh`` (visualization_msgs/Marker TRIANGLE_LIST, ``world_frame``, namespace
   ``deformable``) at ``mesh_rate_hz``, coloured by displacement, serialized from numpy
-  (deform_sim_ros.ros.mesh_marker) and published as bytes.
+  (deform_sim_ros.ros.mesh_marker) and published as bytes. The physics thread only takes a
+  frame (``Simulation.frame()``: a copy of x, or of a reduced model's z, µs); the mesh thread
+  builds the positions from it without the interpreter lock (a reduced model's reconstruction
+  x = X + Φz + G_res f), and encodes and publishes them itself (``mesh_publisher: thread``) or
+  hands them to a child process that does (``process``, node ``<name>_mesh``,
+  deform_sim_ros.ros.mesh_process: a publish holds the lock for milliseconds on a large mesh).
+  ``auto`` (the default) picks the process from 20 000 triangles.
 - ``/diagnostics`` at ``diagnostics_rate_hz``: achieved physics rate, step time p50/p99, tick
   period p50/p99/max, energy, stability margin, divergences (level ERROR), mesh rate.
 - ``/clock`` (rosgraph_msgs/Clock, the simulated time t_s) every tick when ``publish_clock``.
@@ -78,9 +84,12 @@ from ..ros import cdr, qos
 from ..ros import params as P
 from ..ros.executor import EXECUTORS, main_exit
 from ..ros.mesh_marker import MeshMarkerEncoder
+from ..ros.mesh_process import MeshProcess
 from ..ros.rate import RateLoop
 from ..ros.stats import Ring
 from ..ros.local_model import LOCAL_MODEL_FIELDS
+
+MESH_PROCESS_MIN_TRIANGLES = 20000   # mesh_publisher 'auto': a child process from this many triangles
 
 SPEC = [
     P.Param("scene", "sphere", "scene to simulate: a shipped name (config/<name>.yaml) or a path",
@@ -109,6 +118,11 @@ SPEC = [
     P.Param("max_stamp_lag_ms", 4.0, "honest time: when the next step is due more than this behind ROS "
             "time, the stamps re-anchor to ROS time (the simulated time skipped is reported) instead of "
             "drifting behind", "ms", low=0.5, high=1000.0),
+    P.Param("mesh_publisher", "auto", "where /deformable/mesh is encoded and published: 'thread' (a thread "
+            "of sim_node), 'process' (a child process, node <name>_mesh: a publish holds the interpreter "
+            "lock, 5-12 ms for the level-6 sphere's 81 920 triangles), 'auto' (process from "
+            f"{MESH_PROCESS_MIN_TRIANGLES} triangles)", choices=("auto", "thread", "process"),
+            read_only="the mesh publisher is set up at start-up"),
     P.Param("publish_local_model", True, "publish probe/local_model (the contact's local model, for "
             "probe_node to render the force at the device's rate) after every tick",
             read_only="subscribers are matched at start-up"),
@@ -177,7 +191,8 @@ class SimNode(Node):
         self._reset_done = threading.Event()
         self._frame_req = threading.Event()             # mesh thread asks for a positions copy
         self._frame_ready = threading.Event()
-        self._frame = np.empty_like(self.sim.positions)
+        self._frame = np.empty_like(self.sim.positions)  # the mesh thread's positions buffer
+        self._frame_snap = None                          # sim.frame() taken in the physics thread
         self._frame_stamp = (0, 0)
         self._state_req = threading.Event()             # diagnostics thread asks for a state copy
         self._state_ready = threading.Event()
@@ -198,6 +213,7 @@ class SimNode(Node):
         self.step_time = Ring(4096)
         self.mesh_encode = Ring(256)
         self.mesh_publish = Ring(256)
+        self.mesh_reconstruct = Ring(256)
         self.n_mesh = 0
         self._diag_prev = None
         self._rt_warned = False
@@ -213,7 +229,18 @@ class SimNode(Node):
         # relative names: `-r __ns:=/robot1` moves them; /diagnostics and /clock stay global
         self.pub_wrench = self.create_publisher(WrenchStamped, "probe/wrench", qos.HAPTIC_PUB)
         self.pub_applied = self.create_publisher(PoseStamped, "deformable/probe_applied", qos.APPLIED)
-        self.pub_mesh = self.create_publisher(Marker, "deformable/mesh", qos.MESH)
+        n_tri = len(self.sim.faces)
+        self.mesh_mode = p.mesh_publisher if p.mesh_publisher != "auto" else (
+            "process" if n_tri >= MESH_PROCESS_MIN_TRIANGLES else "thread")
+        self._mesh_proc = None
+        if self.mesh_mode == "process":
+            topic = self.resolve_topic_name("deformable/mesh")
+            self._mesh_proc = MeshProcess(self.sim.faces, self.sim.rest_positions, p.world_frame, topic,
+                                          f"{self.get_name()}_mesh", self.get_namespace(),
+                                          p.mesh_color_full_scale_m)
+            self.pub_mesh = None
+        else:
+            self.pub_mesh = self.create_publisher(Marker, "deformable/mesh", qos.MESH)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", qos.DIAGNOSTICS)
         self.pub_clock = self.create_publisher(Clock, "/clock", qos.CLOCK) if p.publish_clock else None
         self.pub_anchor = self.create_publisher(Float64MultiArray, "deformable/time_anchor", qos.APPLIED)
@@ -260,6 +287,9 @@ class SimNode(Node):
             self._mesh = RateLoop(rate_hz, self._mesh_tick, "mesh", on_error=self._loop_error).start()
 
     def start(self):
+        if self._mesh_proc is not None and not self._mesh_proc.wait_ready():
+            raise RuntimeError(f"mesh_publisher 'process': the mesh process did not start "
+                               f"({self._mesh_proc.error or 'no answer'}); use mesh_publisher:=thread")
         sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
         self.t0_ns = self.get_clock().now().nanoseconds
         self._physics.start()
@@ -269,7 +299,7 @@ class SimNode(Node):
         self.get_logger().info(
             f"ready: scene {self.p.scene!r} ({len(self.sim.positions)} vertices, {len(self.sim.faces)} "
             f"triangles), dt {self.sim.dt:g} s × {self.n_sub} per tick at {self.p.physics_rate_hz:g} Hz, "
-            f"mesh {self.p.mesh_rate_hz:g} Hz, t0 {self.t0_ns} ns")
+            f"mesh {self.p.mesh_rate_hz:g} Hz ({self.mesh_mode}), t0 {self.t0_ns} ns")
 
     def close(self):
         """Stop the three loops within ~one tick: all are asked first, the mesh and diagnostics
@@ -282,6 +312,8 @@ class SimNode(Node):
         self._state_ready.set()
         for loop in loops:
             loop.join(2.0)
+        if self._mesh_proc is not None:
+            self._mesh_proc.close()
 
     def _loop_error(self, e):
         if self.context.ok():               # not the context going down under a loop at SIGINT
@@ -395,12 +427,12 @@ class SimNode(Node):
             self.pub_clock.publish(cdr.encode_clock(stamp))
         if self._frame_req.is_set():
             self._frame_req.clear()
-            np.copyto(self._frame, sim.positions)
+            self._frame_snap = sim.frame()     # a copy of x, or of a reduced model's z: µs
             self._frame_stamp = stamp
             self._frame_ready.set()
         if self._state_req.is_set():
             self._state_req.clear()
-            self._state = sim.get_state()
+            self._state = sim.get_state(positions=False)      # the shadow's energy needs no x
             self.margin = sim.stability_margin()
             self._state_ready.set()
 
@@ -445,11 +477,26 @@ class SimNode(Node):
         if not self._frame_ready.wait(0.5) or self._closing:
             return
         t = time.perf_counter()
-        buf = self._mesh_encoder.encode(self._frame, self._frame_stamp)
+        pos = self.sim.frame_positions(self._frame_snap, self._frame)    # off the physics thread, no GIL
         t1 = time.perf_counter()
+        self.mesh_reconstruct.append(t1 - t)
+        if self._mesh_proc is not None:
+            mp_ = self._mesh_proc
+            mp_.submit(pos, self._frame_stamp, self._mesh_encoder.full_scale_m)
+            for enc_s, pub_s in mp_.timings:
+                self.mesh_encode.append(enc_s)
+                self.mesh_publish.append(pub_s)
+                self.n_mesh += 1
+            mp_.timings.clear()
+            if not mp_.alive() and not self._closing:
+                self.get_logger().error("the mesh process has exited; /deformable/mesh stopped",
+                                        throttle_duration_sec=10.0)
+            return
+        buf = self._mesh_encoder.encode(pos, self._frame_stamp)
+        t2 = time.perf_counter()
         self.pub_mesh.publish(buf)
-        self.mesh_encode.append(t1 - t)
-        self.mesh_publish.append(time.perf_counter() - t1)
+        self.mesh_encode.append(t2 - t1)
+        self.mesh_publish.append(time.perf_counter() - t2)
         self.n_mesh += 1
 
     # ------------------------------------------------------------- diagnostics (1 Hz thread)
@@ -522,6 +569,9 @@ class SimNode(Node):
             "mesh_rate_hz": f"{mesh_rate:.2f}", "mesh_messages": n_mesh,
             "mesh_encode_p50_ms": f"{self.mesh_encode.percentile(50) * 1e3:.3f}",
             "mesh_publish_p50_ms": f"{self.mesh_publish.percentile(50) * 1e3:.3f}",
+            "mesh_reconstruct_p50_ms": f"{self.mesh_reconstruct.percentile(50) * 1e3:.3f}",
+            "mesh_publisher": self.mesh_mode,
+            "mesh_frames_dropped": 0 if self._mesh_proc is None else self._mesh_proc.dropped,
             "triangles": len(self.sim.faces), "realtime": lp.realtime,
         }
         if lp.realtime.startswith("refused") and not self._rt_warned:

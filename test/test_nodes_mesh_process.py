@@ -1,0 +1,87 @@
+"""sim_node's mesh published from a child process (``mesh_publisher: process``, the default from
+20 000 triangles): the same Marker on the same (namespaced, remapped) topic, the positions of the
+body, and no process left behind — whether sim_node stops at SIGINT or is killed."""
+import math
+import os
+import signal
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rclpy")
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from geometry_msgs.msg import PoseStamped  # noqa: E402
+from visualization_msgs.msg import Marker  # noqa: E402
+
+from conftest import group_alive, wait_until  # noqa: E402
+
+pytestmark = pytest.mark.timeout(240)
+
+TOP = 0.1 + 0.01          # sphere radius + probe radius, m
+
+
+def _probe(z):
+    m = PoseStamped()
+    m.header.frame_id = "world"
+    m.pose.position.z = float(z)
+    m.pose.orientation.w = 1.0
+    return m
+
+
+def _values(arr_list):
+    for _, arr in reversed(arr_list):
+        for st in arr.status:
+            if st.name.startswith("sim_node"):
+                return {kv.key: kv.value for kv in st.values}
+    return None
+
+
+def _top_z(marker):
+    pts = np.array([[q.x, q.y, q.z] for q in marker.points])
+    near_axis = np.hypot(pts[:, 0], pts[:, 1]) < 0.004
+    return pts[near_axis, 2].max()
+
+
+def test_mesh_from_a_child_process_follows_the_body_on_the_namespaced_topic(launch, graph):
+    p = launch("sim_node", "-r", "__ns:=/robot1",
+               params={"scene": "sphere", "mesh_rate_hz": 10.0, "mesh_publisher": "process"})
+    meshes = graph.collect("/robot1/deformable/mesh", Marker)
+    diag = graph.collect("/diagnostics", DiagnosticArray)
+    pose = graph.publisher("/robot1/probe/pose", PoseStamped)
+    p.wait_for_log("ready", 120)
+    assert "(process)" in p.text()
+    wait_until(lambda: len(meshes) >= 2, 60, what="meshes from the mesh process")
+    names = {(ns, n) for n, ns in graph.node.get_node_names_and_namespaces()}
+    assert ("/robot1", "sim_node_mesh") in names and ("/robot1", "sim_node") in names
+    m = graph.snapshot(meshes)[-1][1]
+    assert m.type == Marker.TRIANGLE_LIST and m.header.frame_id == "world"
+    assert len(m.points) == 3 * 5120 and len(m.colors) == len(m.points)
+    assert _top_z(m) == pytest.approx(0.1, abs=2e-4)                # at rest
+    # press 5 mm: the published surface follows the body (its top moves down by millimetres)
+    t_end = time.monotonic() + 2.0
+    while time.monotonic() < t_end:
+        pose.publish(_probe(TOP - 0.005))
+        time.sleep(0.005)
+    n0 = len(meshes)
+    wait_until(lambda: len(meshes) >= n0 + 2, 10, what="meshes while pressed")
+    pressed = graph.snapshot(meshes)[-1][1]
+    assert 0.1 - 0.006 < _top_z(pressed) < 0.1 - 0.002
+    wait_until(lambda: _values(graph.snapshot(diag)) is not None
+               and _values(graph.snapshot(diag))["mesh_rate_hz"] != "nan", 30, what="diagnostics")
+    v = _values(graph.snapshot(diag))
+    assert v["mesh_publisher"] == "process"
+    assert float(v["mesh_rate_hz"]) > 0 and math.isfinite(float(v["mesh_encode_p50_ms"]))
+    os.kill(p.pid, signal.SIGINT)                                   # sim_node only: it stops its child
+    assert p.proc.wait(timeout=30) == 0, p.text()[-3000:]
+    wait_until(lambda: not group_alive(p.pid), 5, what="the mesh process to end with sim_node")
+
+
+def test_the_mesh_process_ends_when_sim_node_is_killed(launch, graph):
+    p = launch("sim_node", params={"scene": "sphere", "mesh_rate_hz": 10.0, "mesh_publisher": "process"})
+    meshes = graph.collect("/deformable/mesh", Marker)
+    p.wait_for_log("ready", 120)
+    wait_until(lambda: len(meshes) >= 2, 60, what="meshes")
+    os.kill(p.pid, signal.SIGKILL)                                  # sim_node only, not its group
+    p.proc.wait(timeout=10)
+    wait_until(lambda: not group_alive(p.pid), 10, what="the mesh process to notice and exit")
