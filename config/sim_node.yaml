@@ -16,3 +16,4 @@
     max_stamp_lag_ms: 4.0            # ms; stamps further behind ROS time re-anchor (honest time)
     publish_local_model: true        # probe/local_model after every tick (probe_node renders it per pose)
     mesh_publisher: auto             # thread | process (a child process encodes/publishes the mesh) | auto (process from 20 000 triangles)
+    column_prefetch: true            # reduced models: residual columns around the probe computed ahead of its touch, in a thread of their own

@@ -499,6 +499,8 @@ def main(argv=None):
     ap.add_argument("--scenes", default="sphere,sphere_fem", help="scenes for table A (comma-separated)")
     ap.add_argument("--mesh-publishers", default="auto",
                     help="table A: sim_node mesh_publisher values to compare, side by side (e.g. thread,process)")
+    ap.add_argument("--busy", type=int, default=0,
+                    help="table A: also run every row with this many CPU-bound neighbour processes (a busy machine)")
     ap.add_argument("--mesh-sink", action="store_true",
                     help="table A: a viewer's stand-in subscribes /deformable/mesh in its own process")
     ap.add_argument("--skip-rate", action="store_true")
@@ -527,20 +529,29 @@ def main(argv=None):
                 sink = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), "--mesh-sink-node"],
                                         stdout=open(log_dir / "mesh_sink.log", "w"), stderr=subprocess.STDOUT,
                                         env=env, start_new_session=True)
-            rows = [bench_rate(b, env, log_dir, a.seconds, float(s), 0, sc, mp)
-                    for sc in a.scenes.split(",") for s in a.spin_windows.split(",")
-                    for mp in a.mesh_publishers.split(",")]
+            rows = []
+            for busy in sorted({0, a.busy}):
+                hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(busy)]
+                try:
+                    for sc in a.scenes.split(","):
+                        for s in a.spin_windows.split(","):
+                            for mp in a.mesh_publishers.split(","):
+                                rows.append(dict(bench_rate(b, env, log_dir, a.seconds, float(s), 0, sc, mp), busy=busy))
+                finally:
+                    for h in hogs:
+                        h.kill()
+                        h.wait()
             if a.realtime:
-                rows += [bench_rate(b, env, log_dir, a.seconds, float(s), a.realtime, sc)
+                rows += [dict(bench_rate(b, env, log_dir, a.seconds, float(s), a.realtime, sc), busy=0)
                          for sc in a.scenes.split(",") for s in a.spin_windows.split(",")]
             print(f"\nA. sim_node ({a.scenes}), mesh 30 Hz, probe pressing at 1 kHz, {a.seconds:g} s")
             print("   target: >= 1000 Hz sustained, tick period p99 <= 1.5 ms")
-            hdr = (f"{'scene':>15} {'mesh pub':>8} {'scheduling':>14} {'spin µs':>8} {'rate Hz':>8} {'min Hz':>7} {'per p50':>8} {'per p99':>8} {'per max':>8} "
+            hdr = (f"{'scene':>15} {'mesh pub':>8} {'busy':>4} {'scheduling':>14} {'spin µs':>8} {'rate Hz':>8} {'min Hz':>7} {'per p50':>8} {'per p99':>8} {'per max':>8} "
                    f"{'step p50':>9} {'step p99':>9} {'rx Hz':>7} {'rx p99':>7} {'rx max':>7} {'mesh Hz':>8} "
                    f"{'enc ms':>7} {'pub ms':>7} {'rec ms':>7} {'lag p99':>8} {'re-anc':>7} {'CPU %':>6}")
             print(hdr)
             for r in rows:
-                print(f"{r['scene']:>15} {r['mesh_publisher']:>8} {r['rt']:>14} {r['spin_us']:>8.0f} {r['rate']:>8.1f} {r['rate_min']:>7.1f} {r['p50']:>8.3f} {r['p99']:>8.3f} "
+                print(f"{r['scene']:>15} {r['mesh_publisher']:>8} {r.get('busy', 0):>4} {r['rt']:>14} {r['spin_us']:>8.0f} {r['rate']:>8.1f} {r['rate_min']:>7.1f} {r['p50']:>8.3f} {r['p99']:>8.3f} "
                       f"{r['max']:>8.2f} {r['step50']:>9.3f} {r['step99']:>9.3f} {r['rx_rate']:>7.1f} "
                       f"{r['rx_p99']:>7.2f} {r['rx_max']:>7.2f} {r['mesh']:>8.1f} {r['mesh_enc']:>7.3f} "
                       f"{r['mesh_pub']:>7.3f} {r['recon']:>7.3f} {r['lag99']:>8.2f} {r['reanchors']:>7d} "

@@ -89,6 +89,8 @@ from ..ros.rate import RateLoop
 from ..ros.stats import Ring
 from ..ros.local_model import LOCAL_MODEL_FIELDS
 
+PREFETCH_RATE_HZ = 100.0      # column_prefetch: how often the prefetch thread looks at the probe
+PREFETCH_BUDGET_S = 0.05      # ... and the most it solves per look (s; one batch more at worst)
 MESH_PROCESS_MIN_TRIANGLES = 20000   # mesh_publisher 'auto': a child process from this many triangles
 
 SPEC = [
@@ -123,6 +125,9 @@ SPEC = [
             "lock, 5-12 ms for the level-6 sphere's 81 920 triangles), 'auto' (process from "
             f"{MESH_PROCESS_MIN_TRIANGLES} triangles)", choices=("auto", "thread", "process"),
             read_only="the mesh publisher is set up at start-up"),
+    P.Param("column_prefetch", True, "reduced models: compute the residual columns around the probe in a "
+            "thread of their own, ahead of its touch, so that the physics thread rarely solves one",
+            read_only="the prefetch thread is set up at start-up"),
     P.Param("publish_local_model", True, "publish probe/local_model (the contact's local model, for "
             "probe_node to render the force at the device's rate) after every tick",
             read_only="subscribers are matched at start-up"),
@@ -262,6 +267,10 @@ class SimNode(Node):
                       if p.mesh_rate_hz > 0 else None)
         self._diag = RateLoop(p.diagnostics_rate_hz, lambda k: self._diagnostics_tick(), "diagnostics",
                               on_error=self._loop_error)
+        self._prefetch = None
+        if p.column_prefetch and hasattr(self.sim, "prefetch_columns") and self.sim.has_contact:
+            self._prefetch_radius = self.sim.prefetch_radius
+            self._prefetch = RateLoop(PREFETCH_RATE_HZ, self._prefetch_tick, "prefetch", on_error=self._loop_error)
         P.live(self, SPEC, self._apply)
 
     def _apply(self, p, changed):
@@ -296,6 +305,8 @@ class SimNode(Node):
         if self._mesh is not None:
             self._mesh.start()
         self._diag.start()
+        if self._prefetch is not None:
+            self._prefetch.start()
         self.get_logger().info(
             f"ready: scene {self.p.scene!r} ({len(self.sim.positions)} vertices, {len(self.sim.faces)} "
             f"triangles), dt {self.sim.dt:g} s × {self.n_sub} per tick at {self.p.physics_rate_hz:g} Hz, "
@@ -305,7 +316,7 @@ class SimNode(Node):
         """Stop the three loops within ~one tick: all are asked first, the mesh and diagnostics
         waits for the physics thread are released, then each is joined."""
         self._closing = True
-        loops = [lp for lp in (self._physics, self._mesh, self._diag) if lp is not None]
+        loops = [lp for lp in (self._physics, self._mesh, self._diag, self._prefetch) if lp is not None]
         for loop in loops:
             loop.request_stop()
         self._frame_ready.set()
@@ -470,6 +481,15 @@ class SimNode(Node):
             self.peak_force = n
         return (fx, fy, fz, 0.0, 0.0, 0.0)
 
+    # ------------------------------------------------------------- column prefetch (reduced models)
+    def _prefetch_tick(self, _k: int):
+        """The residual columns within prefetch_radius of the latest probe centre, computed here
+        (the solves release the GIL: the second core) before the patch reaches them."""
+        with self._lock:
+            c = self._latest
+        if c is not None and not self._closing:
+            self.sim.prefetch_columns(c, self._prefetch_radius, PREFETCH_BUDGET_S)
+
     # ------------------------------------------------------------- mesh (30 Hz thread)
     def _mesh_tick(self, _k: int):
         self._frame_ready.clear()
@@ -574,6 +594,13 @@ class SimNode(Node):
             "mesh_frames_dropped": 0 if self._mesh_proc is None else self._mesh_proc.dropped,
             "triangles": len(self.sim.faces), "realtime": lp.realtime,
         }
+        sim = self.sim
+        if hasattr(sim, "residual_columns"):            # a reduced model: where its residual columns came from
+            values.update({"residual_columns_in_step": sim.residual_columns,
+                           "residual_solve_in_step_s": f"{sim.residual_solve_s:.3f}",
+                           "residual_columns_prefetched": getattr(sim, "residual_columns_prefetched", 0),
+                           "residual_prefetch_s": f"{getattr(sim, 'residual_prefetch_s', 0.0):.3f}",
+                           "residual_columns_loaded": sim.residual_columns_loaded})
         if lp.realtime.startswith("refused") and not self._rt_warned:
             self._rt_warned = True
             self.get_logger().warning(f"realtime_priority {self.p.realtime_priority}: {lp.realtime}; "
