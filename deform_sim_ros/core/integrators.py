@@ -23,11 +23,99 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from .implicit_step import ST_ITERS, ST_SIZE, ST_SOLVES, ST_UNCONVERGED, step_implicit
+
 EXPLICIT = {"forward_euler": 0, "symplectic_euler": 1, "rk4": 2}
+RTOL = 1e-8      # CG: ‖b − AΔv‖ ≤ RTOL ‖b‖ (see test_core_implicit.py for what it matches)
+MAXIT = 2000     # CG iterations at most per solve
 
 
 class ImplicitEuler:
-    """Backward Euler for one :class:`~.simulation.Simulation` (holds its factorisation)."""
+    """Backward Euler for one :class:`~.simulation.Simulation`, compiled
+    (:func:`.implicit_step.step_implicit`): holds the work arrays, the warm start and, for a
+    linear model, the symmetrizer and the constant block-Jacobi preconditioner.
+
+    ``rtol``: CG stops at ‖b − AΔv‖ ≤ rtol‖b‖ (:data:`RTOL`); ``maxit`` iterations at most
+    (:data:`MAXIT`; a solve stopped there is counted in :attr:`unconverged`)."""
+
+    def __init__(self, sim, h: float, rtol: float | None = None, maxit: int | None = None):
+        from . import kernels as kn
+        from .errors import SceneError
+        self.sim, self.h = sim, h
+        self.rtol = RTOL if rtol is None else float(rtol)
+        self.maxit = MAXIT if maxit is None else int(maxit)
+        model = sim.scene.model
+        if model.type == "corotational_fem":
+            raise SceneError("integrator.method", "implicit_euler",
+                             "an explicit method for corotational_fem (its implicit Jacobian is not built yet)")
+        n = len(sim._X)
+        self._iw = np.zeros((6, n, 3))
+        self._pre = np.zeros((n, 6))
+        self._md = np.zeros(n)
+        self._zero = np.zeros((n, 3))
+        self.stats = np.zeros(ST_SIZE, dtype=np.int64)
+        if sim._model.code == kn.MODEL_SPRINGS:
+            self._sysm = np.zeros((len(sim._model.idx), 5))
+            self._sv = np.ones(n)
+        else:
+            self._sysm = np.zeros((0, 5))
+            self._sv, self._pre = _linear_preconditioner(sim, h)
+
+    @property
+    def unconverged(self) -> int:
+        """Solves that reached ``maxit`` before ``rtol`` since construction."""
+        return int(self.stats[ST_UNCONVERGED])
+
+    @property
+    def mean_iterations(self) -> float:
+        s = int(self.stats[ST_SOLVES])
+        return float(self.stats[ST_ITERS]) / s if s else 0.0
+
+    def reset(self):
+        """Forget the warm start (after a reset or a restored state)."""
+        self._iw[0] = 0.0
+
+    def advance(self, n):
+        """``n`` steps of the simulation in one compiled call. Returns (status, steps done)."""
+        sim = self.sim
+        return step_implicit(n, *sim._kernel_tail, self._iw, self._sysm, self._pre, self._md,
+                             self._sv, self._zero, self.rtol, self.maxit, self.stats)
+
+
+def _linear_preconditioner(sim, h):
+    """For a linear model: the per-vertex symmetrizer s (diag(s)·K symmetric, FEM: s = 1) and the
+    inverse 3×3 diagonal blocks of diag(s)(M(1 + hc) − h²K) (zero on pinned vertices)."""
+    from .errors import SceneError
+    from .reduced import symmetrizer
+    K = sim.linear_stiffness().tocsr()
+    n = K.shape[0] // 3
+    s3 = symmetrizer(-K)
+    if s3 is None:
+        raise SceneError("integrator.method", "implicit_euler",
+                         f"an explicit method for {sim.scene.model.type}: its stiffness has no diagonal "
+                         "symmetrizer, and the compiled implicit step solves by conjugate gradients")
+    sv = np.ascontiguousarray(s3[::3])
+    c = sim.scene.model.damping
+    md = sim._mass * (1.0 + h * c)
+    Kb = sp.bsr_matrix(K, blocksize=(3, 3))
+    blocks = np.zeros((n, 3, 3))
+    for i in range(n):
+        for p in range(Kb.indptr[i], Kb.indptr[i + 1]):
+            if Kb.indices[p] == i:
+                blocks[i] += Kb.data[p]
+    A = sv[:, None, None] * (md[:, None, None] * np.eye(3)[None] - h * h * blocks)
+    free = sim._inv_mass > 0
+    inv = np.zeros_like(A)
+    inv[free] = np.linalg.inv(A[free])
+    pre = np.ascontiguousarray(np.stack([inv[:, 0, 0], inv[:, 0, 1], inv[:, 0, 2],
+                                         inv[:, 1, 1], inv[:, 1, 2], inv[:, 2, 2]], axis=1))
+    return sv, pre
+
+
+class ImplicitEulerReference:
+    """The first, Python implementation of backward Euler (scipy per step: sparse Jacobians
+    assembled from numpy, SuperLU or scipy CG), kept as the reference the compiled
+    :class:`ImplicitEuler` is tested against. Same equations; ~25–500× slower."""
 
     def __init__(self, sim, h: float):
         self.sim, self.h = sim, h
@@ -76,3 +164,27 @@ class ImplicitEuler:
         xf = x.reshape(-1)
         vf[dof] = v0 + dv
         xf[dof] += h * vf[dof]
+
+    def reset(self):
+        self._prev[:] = 0.0
+
+    def advance(self, n):
+        """``n`` steps of the simulation, as the compiled path does them. Returns (status, done)."""
+        from . import kernels as kn
+        sim = self.sim
+        st = sim._state
+        u = sim._model
+        for s in range(n):
+            acc = np.zeros(3)
+            for _ in range(sim.substeps):
+                kn.total_forces(st.x, st.v, sim._f, sim._X, sim._mass, u.idx, u.par, sim._prm, sim._flg)
+                x0, v0 = st.x.copy(), st.v.copy()
+                self.step(st.x, st.v, sim._f)
+                kn.apply_colliders(st.x, st.v, x0, v0, sim.h, sim._inv_mass, sim._prm, sim._flg)
+                acc += kn.contact_pass(st.x, st.v, sim._X, sim._inv_mass, sim._faces, sim._ct_v, sim._ct_q,
+                                       sim._flist, st.contact, sim._prm, sim._flg, sim.h)
+            status = kn.check_state(st.x, sim._X, sim._prm[kn.P_DMAX], sim._prm)
+            if status != kn.S_OK:
+                return status, s
+            st.probe[:] = acc / sim.substeps
+        return kn.S_OK, n

@@ -167,11 +167,9 @@ def elastic_forces(x, f, X, m_idx, m_par, prm, flg):
 
 
 @njit(cache=True, nogil=True)
-def total_forces(x, v, f, X, mass, m_idx, m_par, prm, flg):
-    """f ← Σ of the scene's force components at state (x, v) (paper eq. 6). N.
-
-    The probe is not a force here: it is a constraint applied after each substep
-    (:func:`contact_pass`)."""
+def point_forces(x, v, f, mass, prm, flg):
+    """f ← the per-particle force components at state (x, v), N: gravity m g (paper eq. 7),
+    viscous −c m v, quadratic drag −C_a |v − w| (v − w) (eq. 8). Overwrites f."""
     n = x.shape[0]
     gx, gy, gz = prm[P_G], prm[P_G + 1], prm[P_G + 2]
     use_g = flg[F_GRAVITY] != 0
@@ -202,6 +200,15 @@ def total_forces(x, v, f, X, mass, m_idx, m_par, prm, flg):
         f[i, 0] = fx
         f[i, 1] = fy
         f[i, 2] = fz
+
+
+@njit(cache=True, nogil=True)
+def total_forces(x, v, f, X, mass, m_idx, m_par, prm, flg):
+    """f ← Σ of the scene's force components at state (x, v) (paper eq. 6). N.
+
+    The probe is not a force here: it is a constraint applied after each substep
+    (:func:`contact_pass`)."""
+    point_forces(x, v, f, mass, prm, flg)
     if flg[F_MODEL] == MODEL_SPRINGS:
         spring_forces(x, v, f, m_idx, m_par)
     else:

@@ -618,7 +618,7 @@ class Simulation:
         if self._implicit is None:
             status, done = kn.step_explicit(self._explicit_code, n, *self._kernel_tail)
         else:
-            status, done = self._step_implicit(n)
+            status, done = self._implicit.advance(n)
         if status != kn.S_OK:
             t = (st.steps + done + 1) * self.dt
             self._restore()
@@ -627,24 +627,6 @@ class Simulation:
             raise SimulationDiverged(f"{cause} with {self.method}, h={self.h:g} s", t)
         st.steps += n
         self._since_snapshot += n
-
-    def _step_implicit(self, n):
-        st = self._state
-        u = self._model
-        for s in range(n):
-            acc = np.zeros(3)
-            for _ in range(self.substeps):
-                kn.total_forces(st.x, st.v, self._f, self._X, self._mass, u.idx, u.par, self._prm, self._flg)
-                x0, v0 = st.x.copy(), st.v.copy()
-                self._implicit.step(st.x, st.v, self._f)
-                kn.apply_colliders(st.x, st.v, x0, v0, self.h, self._inv_mass, self._prm, self._flg)
-                acc += kn.contact_pass(st.x, st.v, self._X, self._inv_mass, self._faces, self._ct_v, self._ct_q,
-                                       self._flist, st.contact, self._prm, self._flg, self.h)
-            status = kn.check_state(st.x, self._X, self._prm[kn.P_DMAX], self._prm)
-            if status != kn.S_OK:
-                return status, s
-            st.probe[:] = acc / self.substeps
-        return kn.S_OK, n
 
     def _is_good(self) -> bool:
         """A state worth restoring: finite, bounded and — when the energy guard has a reference —
@@ -665,6 +647,8 @@ class Simulation:
 
     def _restore(self):
         self._state.load(self._good)
+        if self._implicit is not None:
+            self._implicit.reset()
         self._energy_ref = None
         self._since_snapshot = 0
         if kn.check_state(self._state.x, self._X, self._prm[kn.P_DMAX], self._prm) != kn.S_OK:
@@ -680,7 +664,7 @@ class Simulation:
         self._since_snapshot = 0
         self._flg[kn.F_PROBE] = 0
         if self._implicit is not None:
-            self._implicit._prev[:] = 0.0
+            self._implicit.reset()
 
     def get_state(self) -> State:
         return self._state.copy()
