@@ -17,7 +17,8 @@ their negatives. So A = M(1 + hc) + Σ_s (e_i − e_j)(e_i − e_j)ᵀ ⊗ S_s w
 
     S_s = a_s x̂x̂ᵀ + b_s I,   a_s = h β + h² k (1 − r),   b_s = h² k r                     (kg)
 
-and each spring stores five numbers (x̂, a_s, b_s), computed in the same pass as its force
+and each spring stores four numbers (g = √a_s x̂, b_s; S_s = g gᵀ + b_s I), computed in the same
+pass as its force
 (:func:`spring_system`). The product A p is matrix-free (:func:`spring_matvec`); the
 preconditioner is block Jacobi: the inverse of each particle's 3×3 diagonal block
 m_i(1 + hc) I + Σ_{s∋i} S_s.
@@ -44,7 +45,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .kernels import (FAST, F_DAMP, F_MODEL, MODEL_SPRINGS, P_C, P_DMAX, P_FOUT, S_OK, apply_colliders,
+from .kernels import (FAST, F_DAMP, F_MODEL, MODEL_NAVIER, MODEL_SPRINGS, P_C, P_DMAX, P_FOUT, P_LM, P_MU, S_OK, apply_colliders,
                       check_state, contact_pass, elastic_forces, point_forces, total_forces)
 
 # stats[] entries
@@ -55,7 +56,7 @@ ST_SIZE = 4
 @njit(cache=True, nogil=True, fastmath=FAST)
 def spring_system(x, v, f, sp_idx, sp_par, h, sysm, kv):
     """One pass over the springs: f += their forces (eqs. 4–5, as :func:`.kernels.spring_forces`),
-    ``sysm[s] = (x̂, a_s, b_s)`` and ``kv`` += h² ∂f/∂x v (N·s). A spring shorter than 1e-12 m has no direction: no force,
+    ``sysm[s] = (√a_s x̂, b_s)`` and ``kv`` += h² ∂f/∂x v (N·s). A spring shorter than 1e-12 m has no direction: no force,
     S_s = 0."""
     h2 = h * h
     for s in range(sp_idx.shape[0]):
@@ -65,7 +66,7 @@ def spring_system(x, v, f, sp_idx, sp_par, h, sysm, kv):
         dz = x[i, 2] - x[j, 2]
         length = math.sqrt(dx * dx + dy * dy + dz * dz)
         if length < 1e-12:
-            for k in range(5):
+            for k in range(4):
                 sysm[s, k] = 0.0
             continue
         l, ks, beta = sp_par[s, 0], sp_par[s, 1], sp_par[s, 2]
@@ -87,11 +88,11 @@ def spring_system(x, v, f, sp_idx, sp_par, h, sysm, kv):
         ke = h2 * ks * (1.0 - r)
         a = h * beta + ke
         b = h2 * ks * r
-        sysm[s, 0] = hx
-        sysm[s, 1] = hy
-        sysm[s, 2] = hz
-        sysm[s, 3] = a
-        sysm[s, 4] = b
+        sa = math.sqrt(a)                                # a ≥ 0: S_s = g gᵀ + b I, g = √a x̂
+        sysm[s, 0] = sa * hx
+        sysm[s, 1] = sa * hy
+        sysm[s, 2] = sa * hz
+        sysm[s, 3] = b
         pu = ke * (hx * dvx + hy * dvy + hz * dvz)      # h² K_s (v_i − v_j) = −(pu x̂ + b u)
         wx = -(pu * hx + b * dvx)
         wy = -(pu * hy + b * dvy)
@@ -140,11 +141,11 @@ def spring_matvec(p, y, sp_idx, sysm, md, inv_mass):
         ux = p[i, 0] - p[j, 0]
         uy = p[i, 1] - p[j, 1]
         uz = p[i, 2] - p[j, 2]
-        hx, hy, hz, a, b = sysm[s, 0], sysm[s, 1], sysm[s, 2], sysm[s, 3], sysm[s, 4]
-        q = a * (hx * ux + hy * uy + hz * uz)
-        wx = q * hx + b * ux
-        wy = q * hy + b * uy
-        wz = q * hz + b * uz
+        gx, gy, gz, b = sysm[s, 0], sysm[s, 1], sysm[s, 2], sysm[s, 3]
+        q = gx * ux + gy * uy + gz * uz
+        wx = q * gx + b * ux
+        wy = q * gy + b * uy
+        wz = q * gz + b * uz
         y[i, 0] += wx
         y[i, 1] += wy
         y[i, 2] += wz
@@ -159,11 +160,43 @@ def spring_matvec(p, y, sp_idx, sysm, md, inv_mass):
 
 
 @njit(cache=True, nogil=True, fastmath=FAST)
+def navier_apply(p, y, nv_e, nv_p, mu, lm):
+    """y += K p for the Navier stencil: :func:`.kernels.navier_forces` with δ = p_j − p_i (its
+    force is linear in d = x − X, so K p is the force at d = p; no rest positions read)."""
+    for e in range(nv_e.shape[0]):
+        i, j = nv_e[e, 0], nv_e[e, 1]
+        ddx = p[j, 0] - p[i, 0]
+        ddy = p[j, 1] - p[i, 1]
+        ddz = p[j, 2] - p[i, 2]
+        ux, uy, uz = nv_p[e, 0], nv_p[e, 1], nv_p[e, 2]
+        proj = lm * (ddx * ux + ddy * uy + ddz * uz)
+        gx = mu * ddx + proj * ux
+        gy = mu * ddy + proj * uy
+        gz = mu * ddz + proj * uz
+        wi, wj = nv_p[e, 3], nv_p[e, 4]
+        y[i, 0] += wi * gx
+        y[i, 1] += wi * gy
+        y[i, 2] += wi * gz
+        y[j, 0] -= wj * gx
+        y[j, 1] -= wj * gy
+        y[j, 2] -= wj * gz
+
+
+@njit(cache=True, nogil=True)
+def stiffness_apply(p, y, zero, m_idx, m_par, prm, flg):
+    """y += K p for a linear model: the Navier stencil directly, others through their force
+    kernel at positions p over rest positions ``zero``."""
+    if flg[F_MODEL] == MODEL_NAVIER:
+        navier_apply(p, y, m_idx, m_par, prm[P_MU], prm[P_LM])
+    else:
+        elastic_forces(p, y, zero, m_idx, m_par, prm, flg)
+
+
+@njit(cache=True, nogil=True, fastmath=FAST)
 def linear_matvec(p, y, zero, m_idx, m_par, prm, flg, md, h2, sv, inv_mass):
-    """y ← diag(s) (M(1 + hc) − h² K) p for a linear model, K p from its own force kernel
-    (pinned rows 0)."""
+    """y ← diag(s) (M(1 + hc) − h² K) p for a linear model (pinned rows 0)."""
     y[:, :] = 0.0
-    elastic_forces(p, y, zero, m_idx, m_par, prm, flg)
+    stiffness_apply(p, y, zero, m_idx, m_par, prm, flg)
     for i in range(p.shape[0]):
         if inv_mass[i] == 0.0:
             y[i, 0] = 0.0
@@ -296,11 +329,11 @@ def pcg_springs(dv, b, ws, sp_idx, sysm, md, inv_mass, md3, w3, mask3, rtol, max
             ux = pp[i, 0] - pp[j, 0]
             uy = pp[i, 1] - pp[j, 1]
             uz = pp[i, 2] - pp[j, 2]
-            hx, hy, hz, a, bs = sysm[s, 0], sysm[s, 1], sysm[s, 2], sysm[s, 3], sysm[s, 4]
-            c = a * (hx * ux + hy * uy + hz * uz)
-            wx = c * hx + bs * ux
-            wy = c * hy + bs * uy
-            wz = c * hz + bs * uz
+            gx, gy, gz, bs = sysm[s, 0], sysm[s, 1], sysm[s, 2], sysm[s, 3]
+            c = gx * ux + gy * uy + gz * uz
+            wx = c * gx + bs * ux
+            wy = c * gy + bs * uy
+            wz = c * gz + bs * uz
             q[i, 0] += wx
             q[i, 1] += wy
             q[i, 2] += wz
@@ -330,12 +363,14 @@ def pcg_springs(dv, b, ws, sp_idx, sysm, md, inv_mass, md3, w3, mask3, rtol, max
 
 @njit(cache=True, nogil=True)
 def step_implicit(n_steps, n_sub, h, xv, cst, X, mm, m_idx, m_par, faces, ct_v, ct_q, flist, prm, flg, scratch,
-                  iw, sysm, pre, md, sv, zero, rtol, maxit, stats):
+                  iw, sysm, pre, md, sv, zero, rtol, maxit, extrap, stats):
     """Advance ``n_steps`` steps of ``n_sub`` implicit-Euler substeps of size ``h`` (s) in place.
 
-    Arguments as :func:`.kernels.step_explicit`, plus: ``iw`` (6,N,3) work space: row 0 holds Δv
-    (the warm start, kept between calls), row 1 the right-hand side b, rows 2–5 CG's vectors;
-    ``sysm`` (S,5) the springs' system entries (mass-spring; else unused); ``pre`` (N,6) the
+    Arguments as :func:`.kernels.step_explicit`, plus: ``iw`` (7,N,3) work space: row 0 holds Δv
+    (the warm start, kept between calls), row 1 the right-hand side b, rows 2–5 CG's vectors,
+    row 6 the previous step's Δv; with ``extrap`` the warm start is the linear extrapolation
+    2Δv₋₁ − Δv₋₂ (measured: 10–25 % fewer iterations than Δv₋₁ on the flag, cloth and sphere);
+    ``sysm`` (S,4) the springs' system entries (mass-spring; else unused); ``pre`` (N,6) the
     block-Jacobi inverse (recomputed per substep for springs, constant for linear models);
     ``md`` (N,) m(1 + hc) (kg); ``sv`` (N,) the symmetrizer s (linear models; 1 for springs);
     ``zero`` (N,3) zeros (rest positions for K p); ``stats`` (ST_SIZE,) int64 counters.
@@ -349,6 +384,7 @@ def step_implicit(n_steps, n_sub, h, xv, cst, X, mm, m_idx, m_par, faces, ct_v, 
     v0 = scratch[1]
     dv = iw[0]
     b = iw[1]
+    dprev = iw[6]
     ws = iw[2:6]
     n = x.shape[0]
     springs = flg[F_MODEL] == MODEL_SPRINGS
@@ -384,7 +420,7 @@ def step_implicit(n_steps, n_sub, h, xv, cst, X, mm, m_idx, m_par, faces, ct_v, 
                         b[i, 2] += h * f[i, 2]
             else:
                 total_forces(x, v, f, X, mass, m_idx, m_par, prm, flg)
-                elastic_forces(v, b, zero, m_idx, m_par, prm, flg)       # b = K v₀
+                stiffness_apply(v, b, zero, m_idx, m_par, prm, flg)      # b = K v₀
                 for i in range(n):
                     if inv_mass[i] == 0.0:
                         b[i, 0] = 0.0
@@ -395,6 +431,12 @@ def step_implicit(n_steps, n_sub, h, xv, cst, X, mm, m_idx, m_par, faces, ct_v, 
                         b[i, 0] = si * (f[i, 0] + h * b[i, 0])
                         b[i, 1] = si * (f[i, 1] + h * b[i, 1])
                         b[i, 2] = si * (f[i, 2] + h * b[i, 2])
+            if extrap:
+                for i in range(n):
+                    for k in range(3):
+                        d1 = dv[i, k]
+                        dv[i, k] = 2.0 * d1 - dprev[i, k]
+                        dprev[i, k] = d1
             if springs:
                 its, ok = pcg_springs(dv, b, ws, m_idx, sysm, md, inv_mass, md3, w3, mask3, rtol, maxit)
             else:

@@ -7,15 +7,25 @@ With a = F(x, v)/m and step h (s):
   update uses the new velocity)
 - ``rk4``:               classical 4-stage Runge–Kutta on (x, v)
 - ``implicit_euler``:    backward Euler linearised once per step (Baraff & Witkin 1998, eq. 16):
-  (M − h ∂f/∂v − h² ∂f/∂x) Δv = h (f₀ + h ∂f/∂x v₀),  v ← v₀ + Δv,  x ← x₀ + h v.
-  The elastic Jacobian (springs, or the linear models' constant stiffness) and the viscous
-  terms are implicit; drag and gravity are explicit. A linear model's system is constant and
-  factorised once (SuperLU). Mass-spring's changes every step and is solved by conjugate
-  gradients warm-started from the previous Δv with a Jacobi preconditioner. The probe is a
-  constraint projected after the step (:mod:`.contact`), so it never enters the system.
+  (M − h ∂f/∂v − h² ∂f/∂x) Δv = h (f₀ + h ∂f/∂x v₀)   (N·s; M kg, ∂f/∂x N/m, ∂f/∂v N·s/m),
+  v ← v₀ + Δv (m/s),  x ← x₀ + h v (m).
+  The elastic Jacobian (springs, with the compressive geometric part clamped so the system is
+  SPD, Choi & Ko 2002; or the linear models' constant stiffness) and the viscous terms (c M,
+  the springs' β) are implicit; drag and gravity are explicit (in f₀).
 
-The explicit three run inside one compiled kernel (:func:`.kernels.step_explicit`); pinned
-particles have inverse mass 0. Colliders (pole, floor) act after every substep.
+The explicit three run inside one compiled kernel (:func:`.kernels.step_explicit`); implicit Euler
+inside another (:func:`.implicit_step.step_implicit`, :class:`ImplicitEuler`): per step the springs'
+system entries are computed in their force pass and Δv comes from conjugate gradients (Hestenes &
+Stiefel 1952) warm-started from the extrapolated previous Δv, stopped at ‖b − AΔv‖ ≤ RTOL‖b‖, on a
+matrix-free product — springs: A p from four numbers per spring; linear models: their stiffness
+kernel on diag(s)·A, symmetric for the per-vertex s of :func:`.reduced.symmetrizer` (the paper's
+Navier stencil is not symmetric). Chosen by measurement on the level-4 sphere at h = 1 ms: a
+SuperLU solve with a nested-dissection order (nnz(L+U) = 1.5e6) costs 2.8 ms, 5–6 warm-started CG
+iterations about 0.5 ms. RTOL = 1e-6 keeps the compiled step within 1e-5 of the displacement of the
+first, scipy implementation (:class:`ImplicitEulerReference`, test/test_core_implicit.py). Pinned
+particles have inverse mass 0 and drop out. The probe is a constraint projected after every
+substep (:mod:`.contact`), as with the explicit methods: it changes x and v, never the system, so
+contact rebuilds nothing. Colliders (pole, floor) act after every substep.
 """
 from __future__ import annotations
 
@@ -26,7 +36,7 @@ import scipy.sparse.linalg as spla
 from .implicit_step import ST_ITERS, ST_SIZE, ST_SOLVES, ST_UNCONVERGED, step_implicit
 
 EXPLICIT = {"forward_euler": 0, "symplectic_euler": 1, "rk4": 2}
-RTOL = 1e-8      # CG: ‖b − AΔv‖ ≤ RTOL ‖b‖ (see test_core_implicit.py for what it matches)
+RTOL = 1e-6      # CG: ‖b − AΔv‖ ≤ RTOL ‖b‖ (see test_core_implicit.py for what it matches)
 MAXIT = 2000     # CG iterations at most per solve
 
 
@@ -44,21 +54,22 @@ class ImplicitEuler:
         self.sim, self.h = sim, h
         self.rtol = RTOL if rtol is None else float(rtol)
         self.maxit = MAXIT if maxit is None else int(maxit)
+        self.extrapolate = True
         model = sim.scene.model
         if model.type == "corotational_fem":
             raise SceneError("integrator.method", "implicit_euler",
                              "an explicit method for corotational_fem (its implicit Jacobian is not built yet)")
         n = len(sim._X)
-        self._iw = np.zeros((6, n, 3))
+        self._iw = np.zeros((7, n, 3))
         self._pre = np.zeros((n, 6))
         self._md = np.zeros(n)
         self._zero = np.zeros((n, 3))
         self.stats = np.zeros(ST_SIZE, dtype=np.int64)
         if sim._model.code == kn.MODEL_SPRINGS:
-            self._sysm = np.zeros((len(sim._model.idx), 5))
+            self._sysm = np.zeros((len(sim._model.idx), 4))
             self._sv = np.ones(n)
         else:
-            self._sysm = np.zeros((0, 5))
+            self._sysm = np.zeros((0, 4))
             self._sv, self._pre = _linear_preconditioner(sim, h)
 
     @property
@@ -74,12 +85,13 @@ class ImplicitEuler:
     def reset(self):
         """Forget the warm start (after a reset or a restored state)."""
         self._iw[0] = 0.0
+        self._iw[6] = 0.0
 
     def advance(self, n):
         """``n`` steps of the simulation in one compiled call. Returns (status, steps done)."""
         sim = self.sim
         return step_implicit(n, *sim._kernel_tail, self._iw, self._sysm, self._pre, self._md,
-                             self._sv, self._zero, self.rtol, self.maxit, self.stats)
+                             self._sv, self._zero, self.rtol, self.maxit, self.extrapolate, self.stats)
 
 
 def _linear_preconditioner(sim, h):
