@@ -118,11 +118,14 @@ def run_speed(args, out: Path) -> None:
 
     rows = speed.speed_table(quick=args.quick, progress=not args.no_progress)
     report.write_csv(rows, out / "speed.csv")
-    cols = [("scene", "scene"), ("method", "method"), ("n_vertices", "N"), ("step1_us", "step(1) µs"),
+    cols = [("scene", "scene"), ("method", "method"), ("n_vertices", "N"), ("dt", "dt s"), ("step1_us", "step(1) µs"),
             ("stepn_us", "step(n)/n µs"), ("csr_matvec_us", "CSR K·d µs"), ("numpy_forces_us", "numpy forces µs"),
-            ("step_over_csr", "step/CSR"), ("step_over_numpy", "step/numpy"), ("target_us", "target µs")]
+            ("step_over_csr", "step/CSR"), ("step_over_numpy", "step/numpy"), ("target_us", "target µs"),
+            ("implicit_over_explicit", "implicit/symplectic"), ("cg_iterations", "CG its/step"), ("implicit_goal", "implicit goal")]
     md = ["# deform-sim bench --speed\n",
-          "CPU µs per step, dt = 1 ms, one substep, median of repeats; baselines measured in the same run.\n",
+          "CPU µs per step, dt = 1 ms (an explicit method that diverges there on every block: at 0.9 × its bound, "
+          "the dt column), one substep, median of repeats; baselines and the implicit/symplectic ratio measured "
+          "in the same run.\n",
           report.markdown_table(rows, cols),
           "\nMeasured elsewhere for the same work (issue #2): "
           + "; ".join(f"{k}: {v} µs" for k, v in speed.MEASURED_ELSEWHERE.items()) + "\n"]

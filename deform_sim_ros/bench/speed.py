@@ -1,6 +1,7 @@
 """µs per step (issue #2): the 8×10 flag, a 100×100 cloth and the level-4 sphere, each integrator.
 
-One core, CPU time of this process, median over repeats. Two costs per point:
+One core, CPU time of this process, median over repeats. The flag and the sphere are measured
+twice: free, and with the probe pressed in and held ("+ probe"). Two costs per point:
 
 - ``step1_us``: a Python loop of ``sim.step(1)`` (what a 1 kHz node pays per tick), per call;
 - ``stepn_us``: one ``sim.step(n)`` call divided by n (the compiled loop amortised).
@@ -28,6 +29,8 @@ from .progress import Progress
 
 METHODS = ("forward_euler", "symplectic_euler", "rk4", "implicit_euler")
 TARGETS_US = {"flag_8x10": 5.0, "cloth_100x100": 500.0, "sphere_l4": 60.0}   # symplectic Euler, issue #2
+IMPLICIT_GOALS = {"flag_8x10": "≤ 10× symplectic", "cloth_100x100": "≤ 1500 µs (PyBullet implicit cloth: 31900)",
+                  "sphere_l4": "≤ 10× symplectic"}   # issue 11 part 3
 MEASURED_ELSEWHERE = {   # issue #2, same work on this machine (µs): PyBullet, MuJoCo flex, numpy, numba
     "flag_8x10": "PyBullet 6.9, MuJoCo 29–40, numpy 43, compiled 2–3",
     "cloth_100x100": "PyBullet 19600, MuJoCo 4600, numpy 1400, compiled 300",
@@ -44,19 +47,30 @@ def cloth_dict(method="symplectic_euler", dt=1e-3) -> dict:
 
 
 def speed_scenes():
+    """(row name, scene for a method, probe setup or None): the three bodies, and the flag and
+    the sphere again with the probe pressed in and held (:func:`.scenes.probe_press`)."""
     fl = load_scene("flag")
     sp = load_scene("sphere")
-    return [("flag_8x10", lambda m: fl.with_integrator(method=m, dt=1e-3, substeps=1, on_unstable="ignore")),
-            ("cloth_100x100", lambda m: scene_from_dict(cloth_dict(m)).with_integrator(substeps=1, on_unstable="ignore")),
-            ("sphere_l4", lambda m: sp.with_integrator(method=m, dt=1e-3, substeps=1, on_unstable="ignore"))]
+
+    def press(sim):
+        sim.set_probe(scenes.probe_press(sim))
+    flag = lambda m: fl.with_integrator(method=m, dt=1e-3, substeps=1, on_unstable="ignore")
+    sphere = lambda m: sp.with_integrator(method=m, dt=1e-3, substeps=1, on_unstable="ignore")
+    return [("flag_8x10", flag, None),
+            ("flag_8x10 + probe", flag, press),
+            ("cloth_100x100", lambda m: scene_from_dict(cloth_dict(m)).with_integrator(substeps=1, on_unstable="ignore"), None),
+            ("sphere_l4", sphere, None),
+            ("sphere_l4 + probe", sphere, press)]
 
 
-def _block_us(sim, n: int, per_call: bool, repeats: int) -> float:
+def _block_us(sim, n: int, per_call: bool, repeats: int, setup=None) -> float:
     samples = []
     tries = 0
     while len(samples) < repeats and tries < 4 * repeats:
         tries += 1
         sim.reset()
+        if setup is not None:
+            setup(sim)
         try:
             t0 = time.process_time_ns()
             if per_call:
@@ -117,30 +131,52 @@ def _med(fn, repeats, inner):
 
 
 def speed_table(quick: bool = False, methods=METHODS, progress: bool = True) -> list[dict]:
+    """One row per (scene, method). ``implicit_over_explicit``: the implicit row's step(n)/n over
+    the symplectic row's of the same scene, both measured in this run (issue 11 part 3: ≤ 10 on
+    the flag and the sphere, with and without the probe; the cloth: ≤ 1.5 ms per step)."""
     from deform_sim_ros.core import Simulation
 
     rows = []
     reps = 5 if quick else 11
     items = speed_scenes()
     with scenes.omega_cache(), Progress(len(items) * len(methods), "bench speed", enabled=progress) as bar:
-        for name, make in items:
+        for name, make, setup in items:
             base = None
+            explicit = None
+            body = name.split(" ")[0]
             for m in methods:
                 sim = Simulation(make(m))
                 if base is None:
                     base = baselines(sim, repeats=reps)
-                n_call = {"flag_8x10": 500, "cloth_100x100": 20, "sphere_l4": 50}[name]
-                if m == "implicit_euler":
-                    n_call = max(5, n_call // 10)
+                n_call = {"flag_8x10": 500, "cloth_100x100": 20, "sphere_l4": 50}[body]
+                if setup is not None:
+                    setup(sim)
                 sim.step(2)           # compile / warm caches
-                s1 = _block_us(sim, n_call, True, reps)
-                sn = _block_us(sim, n_call, False, reps)
-                row = {"scene": name, "method": m, "n_vertices": len(sim.positions), "dt": sim.dt,
+                s1 = _block_us(sim, n_call, True, reps, setup)
+                sn = _block_us(sim, n_call, False, reps, setup)
+                dt_used = sim.dt
+                if m != "implicit_euler" and not sn == sn:
+                    # every block diverged at dt = 1 ms (the fabric flag's bound is 0.17 ms): one
+                    # explicit step costs the same at any dt, so time it at 0.9 × its bound
+                    sim = Simulation(make(m).with_integrator(dt=0.9 * sim.dt_bound))
+                    dt_used = sim.dt
+                    if setup is not None:
+                        setup(sim)
+                    sim.step(2)
+                    s1 = _block_us(sim, n_call, True, reps, setup)
+                    sn = _block_us(sim, n_call, False, reps, setup)
+                if m == "symplectic_euler":
+                    explicit = sn
+                row = {"scene": name, "method": m, "n_vertices": len(sim.positions), "dt": dt_used,
                        "step1_us": s1, "stepn_us": sn, **base,
                        "step_over_csr": sn / base["csr_matvec_us"],
                        "step_over_numpy": sn / base.get("numpy_forces_us", float("nan")),
-                       "target_us": TARGETS_US[name] if m == "symplectic_euler" else float("nan"),
-                       "elsewhere_us": MEASURED_ELSEWHERE[name]}
+                       "target_us": TARGETS_US[body] if m == "symplectic_euler" and setup is None else float("nan"),
+                       "implicit_over_explicit": (sn / explicit if m == "implicit_euler" and explicit else float("nan")),
+                       "implicit_goal": (IMPLICIT_GOALS[body] if m == "implicit_euler" else ""),
+                       "elsewhere_us": MEASURED_ELSEWHERE[body]}
+                if m == "implicit_euler" and sim._implicit is not None:
+                    row["cg_iterations"] = sim._implicit.mean_iterations
                 rows.append(row)
                 bar.update(f"{name} {m}")
     return rows
@@ -196,6 +232,12 @@ def implicit_solvers(repeats: int = 7, h: float = 1e-3) -> list[dict]:
             its.append(it[0])
         rows.append({"solver": f"PCG (Jacobi, warm start, rtol {rtol:g})", "us": _med(cg, repeats, 5),
                      "iterations": float(np.median(its))})
+    imp = Simulation(load_scene("sphere").with_integrator(method="implicit_euler", substeps=1, on_unstable="ignore"))
+    imp.set_probe(scenes.probe_press(imp))
+    imp.step(20)
+    imp._implicit.stats[:] = 0
+    rows.append({"solver": "compiled implicit step (whole step: PCG on diag(s)·A, warm start)",
+                 "us": _med(lambda: imp.step(1), repeats, 20), "iterations": imp._implicit.mean_iterations})
     for r in rows:
         r["over_explicit"] = r["us"] / t_expl
     return rows
