@@ -19,9 +19,10 @@ their negatives. So A = M(1 + hc) + Σ_s (e_i − e_j)(e_i − e_j)ᵀ ⊗ S_s w
 
 and each spring stores four numbers (g = √a_s x̂, b_s; S_s = g gᵀ + b_s I), computed in the same
 pass as its force
-(:func:`spring_system`). The product A p is matrix-free (:func:`spring_matvec`); the
-preconditioner is block Jacobi: the inverse of each particle's 3×3 diagonal block
-m_i(1 + hc) I + Σ_{s∋i} S_s.
+(:func:`spring_system`). The product A p is matrix-free (:func:`spring_matvec`, fused into
+:func:`pcg_springs`); the preconditioner is the mass diagonal m_i(1 + hc): block Jacobi (each
+particle's 3×3 diagonal block of A) was measured and gave no fewer iterations (flag 69 vs 71,
+100×100 cloth 10 vs 10 at rtol 1e-8) while its assembly cost 0.4 ms per step on the cloth.
 
 **Linear models** (Navier FD, linear FEM): K = ∂f_e/∂x is constant, and the model's own force
 kernel applied to a vector p (with zero rest positions) is K p. The paper's Navier stencil is not
@@ -103,29 +104,6 @@ def spring_system(x, v, f, sp_idx, sp_par, h, sysm, kv):
         kv[j, 0] -= wx
         kv[j, 1] -= wy
         kv[j, 2] -= wz
-
-
-@njit(cache=True, nogil=True, fastmath=FAST)
-def invert_blocks(blk, md, inv_mass):
-    """blk[i] ← (md_i I + blk[i])⁻¹ (symmetric 3×3, six entries) for free particles; 0 for pinned."""
-    for i in range(blk.shape[0]):
-        if inv_mass[i] == 0.0:
-            for k in range(6):
-                blk[i, k] = 0.0
-            continue
-        a, b, c = blk[i, 0] + md[i], blk[i, 1], blk[i, 2]
-        d, e, g = blk[i, 3] + md[i], blk[i, 4], blk[i, 5] + md[i]
-        c00 = d * g - e * e
-        c01 = c * e - b * g
-        c02 = b * e - c * d
-        det = a * c00 + b * c01 + c * c02
-        inv = 1.0 / det
-        blk[i, 0] = c00 * inv
-        blk[i, 1] = c01 * inv
-        blk[i, 2] = c02 * inv
-        blk[i, 3] = (a * g - c * c) * inv
-        blk[i, 4] = (b * c - a * e) * inv
-        blk[i, 5] = (a * d - b * b) * inv
 
 
 @njit(cache=True, nogil=True, fastmath=FAST)
@@ -371,7 +349,7 @@ def step_implicit(n_steps, n_sub, h, xv, cst, X, mm, m_idx, m_par, faces, ct_v, 
     row 6 the previous step's Δv; with ``extrap`` the warm start is the linear extrapolation
     2Δv₋₁ − Δv₋₂ (measured: 10–25 % fewer iterations than Δv₋₁ on the flag, cloth and sphere);
     ``sysm`` (S,4) the springs' system entries (mass-spring; else unused); ``pre`` (N,6) the
-    block-Jacobi inverse (recomputed per substep for springs, constant for linear models);
+    constant block-Jacobi inverse of a linear model (unused for springs);
     ``md`` (N,) m(1 + hc) (kg); ``sv`` (N,) the symmetrizer s (linear models; 1 for springs);
     ``zero`` (N,3) zeros (rest positions for K p); ``stats`` (ST_SIZE,) int64 counters.
     Returns (status, steps completed)."""
