@@ -231,3 +231,99 @@ def test_reduced_linear_fem_tracks_its_full_model_under_the_probe():
     full, red = reduced.compare(2, (30,), scale=0.5, progress=False, model="linear_fem")
     assert full["scene"] == red["scene"] == "sphere_l2_linear_fem" and red["modes"] == 30
     assert 0.0 < red["force_rms_error_rel"] < 0.1
+
+
+def test_sparse_residual_columns_equal_the_full_solves():
+    """The residual columns by the sparse forward / restricted backward solves (Gilbert–Peierls
+    reach, closure in U; core/reduced.py, sparse_solve_rows) equal those from SuperLU's full solves
+    of the same factor to round-off: alone, batched, with the tree walk and with the graph search;
+    and _ensure_columns stores them."""
+    from deform_sim_ros.core import reduced
+
+    sim = Simulation(modal_scene(4, modes=20))
+    X = np.asarray(sim.rest_positions)
+    top = np.argsort(-X[:, 2])
+    need = [int(j) for j in top[:60:6]] + [int(np.argmax(X[:, 0]))]        # near the top, and one far away
+    sim._build_factor()
+    sc = sim._factor.sparse()
+    assert sc.tree                                          # the elimination-tree walk is used
+    ref = sim._residual_blocks(need, method="full")
+    runs = [sim._residual_blocks(need, batch=1), sim._residual_blocks(need, batch=len(need))]
+    sim._factor._sparse = reduced.SparseColumns(sim._factor.lu, tree=False)   # the graph search instead
+    assert not sim._factor.sparse().tree
+    runs.append(sim._residual_blocks(need, batch=3))
+    sim._factor._sparse = sc
+    for got in runs:
+        for (j, rows, blk), (j0, rows0, blk0) in zip(got, ref):
+            assert j == j0
+            np.testing.assert_array_equal(rows, rows0)
+            assert np.abs(blk - blk0).max() <= 1e-10 * np.abs(blk0).max()
+    sim._ensure_columns(np.array(need))
+    for j, rows, blk in ref:
+        s, n = sim._res_start[j], sim._res_len[j]
+        np.testing.assert_array_equal(sim._res_rows[s:s + n], rows)
+        assert np.abs(sim._res_blk[s:s + n] - blk).max() <= 1e-10 * np.abs(blk).max()
+
+
+def test_sparse_rows_handle_superlus_row_and_column_permutations():
+    """SparseColumns.rows against a dense solve for an unsymmetric matrix factorised with COLAMD
+    and partial pivoting (perm_r, perm_c not the identity; the trees do not cover: graph search)."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+    from deform_sim_ros.core.reduced import SparseColumns
+
+    rng = np.random.default_rng(3)
+    n = 200
+    A = sp.csc_matrix(sp.random(n, n, density=0.03, random_state=4) + sp.diags(rng.uniform(1.0, 2.0, n)))
+    lu = spla.splu(A, permc_spec="COLAMD", diag_pivot_thresh=0.5)
+    assert not np.array_equal(lu.perm_c, np.arange(n)) and not np.array_equal(lu.perm_r, np.arange(n))
+    src, col, val = np.array([3, 50, 50, 199]), np.array([0, 1, 0, 1]), np.array([1.0, -2.0, 0.5, 3.0])
+    B = np.zeros((n, 2))
+    np.add.at(B, (src, col), val)
+    want = np.array([0, 3, 77, 150, 199])
+    got = SparseColumns(lu).rows(src, val, col, 2, want)
+    np.testing.assert_allclose(got, np.linalg.solve(A.toarray(), B)[want], rtol=0, atol=1e-12 * np.abs(got).max())
+
+
+def test_prefetch_columns_from_a_second_thread_while_stepping():
+    """A thread prefetching the residual columns ahead of the probe while the main thread presses
+    and strokes: same forces as a run that computes them on first touch, and the prefetch call
+    honours its time budget (one batch over at most)."""
+    import threading
+    from deform_sim_ros.bench import reduced
+
+    path = reduced.probe_path(scale=0.3)
+    ref = Simulation(modal_scene(4, modes=20))
+    F0, _, _ = reduced.run_path(ref, path)
+    sim = Simulation(modal_scene(4, modes=20))
+    sim._build_factor()
+    assert sim.prefetch_columns(path[0], 0.0, budget_s=0.0) == 0
+    left = sim.prefetch_columns(path[0], 0.03, budget_s=0.0, batch=2)     # budget 0: no batch at all
+    assert left > 0 and sim.residual_columns_prefetched == 0
+    assert 0 < sim.prefetch_columns(path[0], 0.03, budget_s=1e-4, batch=1) == left - 1   # one batch, then stop
+    stop = threading.Event()
+    probe = {"c": path[0]}
+
+    def worker():
+        while not stop.is_set():
+            if sim.prefetch_columns(probe["c"], 0.03, budget_s=0.005, batch=4) == 0:
+                stop.wait(0.001)
+
+    th = threading.Thread(target=worker, daemon=True)
+    th.start()
+    try:
+        sim.reset()
+        F = np.zeros_like(F0)
+        for k, c in enumerate(path):
+            probe["c"] = c
+            sim.set_probe(c)
+            sim.step(1)
+            F[k] = sim.probe_force
+    finally:
+        stop.set()
+        th.join(10.0)
+    assert not th.is_alive()
+    assert sim.residual_columns_prefetched > 0
+    np.testing.assert_allclose(F, F0, rtol=0, atol=1e-10 * np.abs(F0).max())
+    with pytest.raises(ValueError, match="radius"):
+        sim.prefetch_columns([0.0, 0.0, math.nan], 0.01)

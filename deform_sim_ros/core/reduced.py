@@ -63,6 +63,7 @@ import hashlib
 import math
 import os
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -141,11 +142,301 @@ class SparseFactor:
         Ap = A[self.perm][:, self.perm].tocsc()
         self.lu = spla.splu(Ap, permc_spec="NATURAL", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
         self.nnz = self.lu.L.nnz + self.lu.U.nnz
+        self.iperm = np.empty_like(self.perm)
+        self.iperm[self.perm] = np.arange(len(self.perm))
+        self._sparse = None
 
     def solve(self, b: np.ndarray) -> np.ndarray:
         x = np.empty_like(b)
         x[self.perm] = self.lu.solve(np.ascontiguousarray(b[self.perm]))
         return x
+
+    def sparse(self) -> "SparseColumns":
+        """The triangular factors' structure for :meth:`rows` (extracted on the first call: ~1 s at
+        level 6)."""
+        if self._sparse is None:
+            self._sparse = SparseColumns(self.lu)
+        return self._sparse
+
+    def rows(self, src, val, col, m, want) -> np.ndarray:
+        """(len(want), m): rows ``want`` of A⁻¹ B for the sparse B[src[t], col[t]] = val[t] (m
+        columns), A's own DOF numbering; :func:`sparse_solve_rows` (equal to :meth:`solve` up to
+        round-off)."""
+        return self.sparse().rows(self.iperm[np.asarray(src)], val, col, m, self.iperm[np.asarray(want)])
+
+
+# ----------------------------------------------------------------------------- sparse columns
+@njit(cache=True, nogil=True)
+def split_triangular(ptr, idx, val, lower):
+    """A triangular factor in CSC (``lower``: L, else U) as (its strict part — L in CSC, U in CSR,
+    by a counting transpose, column indices ascending — and its diagonal, NaN where absent;
+    ok = False if an entry lies on the wrong side of the diagonal). O(n + nnz)."""
+    n = ptr.shape[0] - 1
+    diag = np.full(n, np.nan)
+    cnt = np.zeros(n + 1, np.int64)
+    ok = True
+    for k in range(n):
+        for p in range(ptr[k], ptr[k + 1]):
+            i = idx[p]
+            if i == k:
+                diag[k] = val[p]
+            elif (i > k) == lower:
+                cnt[(k if lower else i) + 1] += 1
+            else:
+                ok = False
+    for k in range(n):
+        cnt[k + 1] += cnt[k]
+    p2 = cnt.copy()
+    nz = cnt[n]
+    i2 = np.empty(nz, idx.dtype)
+    x2 = np.empty(nz)
+    fill = cnt[:n].copy()
+    for k in range(n):
+        for p in range(ptr[k], ptr[k + 1]):
+            i = idx[p]
+            if i == k or (i > k) != lower:
+                continue
+            r = k if lower else i                # L: column k; U: row i
+            q = fill[r]
+            i2[q] = i if lower else k
+            x2[q] = val[p]
+            fill[r] = q + 1
+    return p2, i2, x2, diag, ok
+
+
+@njit(cache=True, nogil=True)
+def tree_parents(ptr, idx):
+    """parent[k] = min(idx[ptr[k]:ptr[k+1]]) (−1 where empty): the elimination tree of a strictly
+    lower factor in CSC (L: parent(k) = min{i > k : L_ik ≠ 0}), or of a strictly upper one in CSR
+    (U: min{k > i : U_ik ≠ 0}); Davis 2006, §4.1."""
+    n = ptr.shape[0] - 1
+    parent = np.full(n, -1, np.int64)
+    for k in range(n):
+        best = n
+        for p in range(ptr[k], ptr[k + 1]):
+            if idx[p] < best:
+                best = idx[p]
+        if best < n:
+            parent[k] = best
+    return parent
+
+
+@njit(cache=True, nogil=True)
+def tree_covers(ptr, idx, parent):
+    """True when every entry i of struct(k) is an ancestor of k in the tree ``parent`` (for all
+    k). parent(k) ∈ struct(k) is an edge of the factor's graph, so k's path to its root is always
+    within the reach of k; with this property every edge also goes to an ancestor, so the reach of
+    k is exactly its path to the root (Davis 2006, §4.1, for Cholesky; SuperLU's L and U of a
+    symmetric matrix under diagonal pivots drop exact zeros, so the stronger "struct(k) ⊆
+    struct(parent(k)) ∪ {parent(k)}" need not hold). Checked with a postorder: i is an ancestor of
+    k iff post[i] − size[i] < post[k] ≤ post[i]. O(n + nnz)."""
+    n = ptr.shape[0] - 1
+    head = np.full(n, -1, np.int64)             # children lists (Davis' cs_post)
+    nxt = np.full(n, -1, np.int64)
+    for k in range(n - 1, -1, -1):
+        q = parent[k]
+        if q >= 0:
+            if q <= k:
+                return False
+            nxt[k] = head[q]
+            head[q] = k
+    post = np.empty(n, np.int64)
+    size = np.ones(n, np.int64)
+    for k in range(n):                           # parent(k) > k: children come first
+        if parent[k] >= 0:
+            size[parent[k]] += size[k]
+    stack = np.empty(n, np.int64)
+    cnt = 0
+    for r in range(n):
+        if parent[r] >= 0:
+            continue
+        top = 0
+        stack[0] = r
+        while top >= 0:
+            v = stack[top]
+            c = head[v]
+            if c == -1:
+                top -= 1
+                post[v] = cnt
+                cnt += 1
+            else:
+                head[v] = nxt[c]
+                top += 1
+                stack[top] = c
+    for k in range(n):
+        pk = post[k]
+        for p in range(ptr[k], ptr[k + 1]):
+            i = idx[p]
+            if not (post[i] - size[i] < pk <= post[i]):
+                return False
+    return True
+
+
+@njit(cache=True, nogil=True)
+def _reach(ptr, idx, parent, tree, seeds, state, bit, out):
+    """The nodes reachable from ``seeds`` in the graph of a strictly triangular factor (edge
+    k → idx[p] for p in ptr[k]:ptr[k+1]), sorted ascending, in out[:count]; returns count.
+    ``tree``: by walking up ``parent`` (O(|reach|); valid where :func:`tree_covers` holds), else
+    by graph search (O(edges of the reach)). Marks ``state`` with ``bit``."""
+    cnt = 0
+    if tree:
+        for s in seeds:
+            k = s
+            while k >= 0 and not (state[k] & bit):
+                state[k] |= bit
+                out[cnt] = k
+                cnt += 1
+                k = parent[k]
+    else:
+        stack = np.empty(ptr.shape[0] - 1, np.int64)
+        for s in seeds:
+            if state[s] & bit:
+                continue
+            state[s] |= bit
+            top = 0
+            stack[0] = s
+            while top >= 0:
+                k = stack[top]
+                top -= 1
+                out[cnt] = k
+                cnt += 1
+                for p in range(ptr[k], ptr[k + 1]):
+                    i = idx[p]
+                    if not (state[i] & bit):
+                        state[i] |= bit
+                        top += 1
+                        stack[top] = i
+    out[:cnt] = np.sort(out[:cnt])
+    return cnt
+
+
+@njit(cache=True, nogil=True)
+def sparse_solve_rows(Lp, Li, Lx, Up, Uj, Ux, Ud, parL, parU, tree, src, val, col, m, want):
+    """Rows ``want`` of Y = U⁻¹ L⁻¹ B for a sparse B (m columns, B[src[t], col[t]] = val[t]), in the
+    factor's own (permuted) numbering; L unit lower triangular as its strict part in CSC (Lp, Li,
+    Lx), U upper triangular as its strict part in CSR (Up, Uj, Ux) and its diagonal Ud; parL,
+    parU their trees (:func:`tree_parents`), used where ``tree`` (:func:`tree_covers` holds for
+    both).
+
+    1. Forward, W = L⁻¹ B (Gilbert & Peierls 1988; Davis, *Direct Methods for Sparse Linear
+       Systems*, 2006, §3.2 ``cs_reach``/``cs_spsolve``): W is nonzero only on the reach R of src
+       in the graph of L (edge k → i for L_ik ≠ 0, i > k) — where the tree covers the graph,
+       src's paths to the root (Davis §4.1) — and w_i −= L_ik w_k, column by column for k ∈ R in increasing
+       order (a topological order: every edge goes to a larger index), touches only L's columns R.
+    2. Backward, restricted: y_i = (w_i − Σ_{k>i} U_ik y_k) / U_ii needs y_k only for the k of row
+       i of U, so rows ``want`` need y on the closure C of want in the graph of U's rows (edge
+       i → k for U_ik ≠ 0) and nowhere else: C solved in decreasing order (every k of row i is in
+       C and larger). Under a nested-dissection order C is ``want``'s own nodes plus the
+       separators above them in the tree, far fewer than n.
+
+    Returns (Y[want] (len(want), m), |R|, |C|, Σ_{k∈R} nnz L_:k, Σ_{i∈C} nnz U_i:) — the last two
+    are the multiply-adds per column. Work: O(m (those sums) + |R| + |C|) with the tree, plus the
+    allocation of O(n) marks."""
+    n = Lp.shape[0] - 1
+    state = np.zeros(n, np.int8)               # bit 1: in R; bit 2: in C
+    R = np.empty(n, np.int64)
+    nr = _reach(Lp, Li, parL, tree, src, state, 1, R)
+    x = np.empty((n, m))
+    for t in range(nr):
+        x[R[t], :] = 0.0
+    for t in range(src.shape[0]):
+        x[src[t], col[t]] += val[t]
+    nnz_l = 0
+    for t in range(nr):                          # 1. forward, increasing k
+        k = R[t]
+        nnz_l += Lp[k + 1] - Lp[k]
+        if m == 3:
+            a0, a1, a2 = x[k, 0], x[k, 1], x[k, 2]
+            for p in range(Lp[k], Lp[k + 1]):
+                i = Li[p]
+                lv = Lx[p]
+                x[i, 0] -= lv * a0
+                x[i, 1] -= lv * a1
+                x[i, 2] -= lv * a2
+        else:
+            for p in range(Lp[k], Lp[k + 1]):
+                i = Li[p]
+                lv = Lx[p]
+                for c in range(m):
+                    x[i, c] -= lv * x[k, c]
+    C = np.empty(n, np.int64)
+    nc = _reach(Up, Uj, parU, tree, want, state, 2, C)
+    for t in range(nc):
+        i = C[t]
+        if not (state[i] & 1):
+            x[i, :] = 0.0                        # w_i = 0 off the reach
+    nnz_u = 0
+    acc = np.empty(m)
+    for t in range(nc - 1, -1, -1):              # 2. backward, decreasing i
+        i = C[t]
+        nnz_u += Up[i + 1] - Up[i]
+        d = Ud[i]
+        if m == 3:
+            a0, a1, a2 = x[i, 0], x[i, 1], x[i, 2]
+            for p in range(Up[i], Up[i + 1]):
+                k = Uj[p]
+                u = Ux[p]
+                a0 -= u * x[k, 0]
+                a1 -= u * x[k, 1]
+                a2 -= u * x[k, 2]
+            x[i, 0], x[i, 1], x[i, 2] = a0 / d, a1 / d, a2 / d
+        else:
+            for c in range(m):
+                acc[c] = x[i, c]
+            for p in range(Up[i], Up[i + 1]):
+                k = Uj[p]
+                u = Ux[p]
+                for c in range(m):
+                    acc[c] -= u * x[k, c]
+            for c in range(m):
+                x[i, c] = acc[c] / d
+    out = np.empty((want.shape[0], m))
+    for t in range(want.shape[0]):
+        out[t, :] = x[want[t], :]
+    return out, nr, nc, nnz_l, nnz_u
+
+
+class SparseColumns:
+    """Selected rows of A⁻¹ B for a sparse B from a SuperLU factor (``scipy.sparse.linalg.splu``),
+    by :func:`sparse_solve_rows`: the structure (strict L in CSC, strict U in CSR, diag U, the
+    permutations, both elimination trees and whether they cover the graphs) is extracted once here.
+
+    SuperLU factors Pr A Pc = L U (scipy: ``A = Pr.T @ L @ U @ Pc.T``, (Pr v)[perm_r[i]] = v[i],
+    (Pc v)[i] = v[perm_c[i]]), so A x = b is L U y = Pr b, x = Pc y: b_i enters the forward solve at
+    perm_r[i] and x_i = y[perm_c[i]]. L must have a unit diagonal (SuperLU's does: checked).
+    ``tree=False`` always searches the graphs (the reference for the tree walk)."""
+
+    def __init__(self, lu, tree: bool = True):
+        t0 = time.perf_counter()
+        n = lu.shape[0]
+        L = sp.csc_matrix(lu.L)
+        U = sp.csc_matrix(lu.U)
+        self.n = n
+        self.Lp, self.Li, self.Lx, ld, okl = split_triangular(L.indptr.astype(np.int64), L.indices, L.data, True)
+        self.Up, self.Uj, self.Ux, self.Ud, oku = split_triangular(U.indptr.astype(np.int64), U.indices, U.data, False)
+        if not (okl and oku):
+            raise ValueError("SparseColumns: got factors that are not triangular; allowed: SuperLU's L (lower) and U (upper)")
+        if not np.array_equal(ld, np.ones(n)):
+            raise ValueError("SparseColumns: got an L without a unit diagonal; allowed: SuperLU's unit lower factor")
+        if not np.all(np.isfinite(self.Ud)) or np.any(self.Ud == 0.0):
+            raise ValueError("SparseColumns: got a singular U (zero, missing or non-finite diagonal); "
+                             "allowed: a nonsingular factor")
+        self.perm_r = np.asarray(lu.perm_r, dtype=np.int64)
+        self.perm_c = np.asarray(lu.perm_c, dtype=np.int64)
+        self.parL = tree_parents(self.Lp, self.Li)
+        self.parU = tree_parents(self.Up, self.Uj)
+        self.tree = bool(tree and tree_covers(self.Lp, self.Li, self.parL) and tree_covers(self.Up, self.Uj, self.parU))
+        self.last = (0, 0, 0, 0)                 # |R|, |C|, nnz L over R, nnz U over C of the last solve
+        self.build_s = time.perf_counter() - t0
+
+    def rows(self, src, val, col, m, want):
+        """(len(want), m): rows ``want`` of A⁻¹ B, B[src[t], col[t]] = val[t] (A's own numbering)."""
+        out, nr, nc, nl, nu = sparse_solve_rows(self.Lp, self.Li, self.Lx, self.Up, self.Uj, self.Ux, self.Ud,
+                                                self.parL, self.parU, self.tree, self.perm_r[np.asarray(src)],
+                                                np.asarray(val, dtype=np.float64), np.asarray(col, dtype=np.int64),
+                                                int(m), self.perm_c[np.asarray(want)])
+        self.last = (nr, nc, nl, nu)
+        return out
 
 
 # ----------------------------------------------------------------------------- modal basis
@@ -366,6 +657,24 @@ def add_residual_displacement(u, idx, fvec, start, length, rows, blk):
 
 
 @njit(cache=True, nogil=True)
+def residual_block(Y, at, k, U3, rows, inv_lam, lj):
+    """G_res[rows, j] (len(rows),3,3) m/N: S⁻¹[rows, j] = Y[at, :, 3k:3k+3] (from a batched solve,
+    Y (vertices, 3, columns)) less the kept modes' static part Φ_rows Λ⁻¹ L_jᵀ (lj = (s ⊙ Φ)_j,
+    (3,R))."""
+    R = inv_lam.shape[0]
+    out = np.empty((rows.shape[0], 3, 3))
+    for t in range(rows.shape[0]):
+        i = rows[t]
+        for a in range(3):
+            for b in range(3):
+                acc = 0.0
+                for r in range(R):
+                    acc += U3[i, a, r] * inv_lam[r] * lj[b, r]
+                out[t, a, b] = Y[at[t], a, 3 * k + b] - acc
+    return out
+
+
+@njit(cache=True, nogil=True)
 def count_missing(touched, nt, start, free_v):
     """How many of the patch's free vertices have no residual column yet."""
     c = 0
@@ -449,6 +758,8 @@ class ReducedSimulation(Simulation):
         self._S_free = None
         self.basis, self._factor = modal_basis(content_key(s), self._free_system, self._free_v, s.model.reduction,
                                                progress, use_cache)
+        if self._factor is not None:
+            self._factor.sparse()                 # the triangular solves' structure, once
         b = self.basis
         R = len(b.lam)
         self._U3 = b.U3
@@ -470,6 +781,10 @@ class ReducedSimulation(Simulation):
         self.residual_columns = 0
         self.residual_columns_loaded = 0
         self.residual_solve_s = 0.0
+        self.residual_columns_prefetched = 0
+        self.residual_prefetch_s = 0.0
+        self._col_lock = threading.Lock()       # the column store (_res_*), see prefetch_columns
+        self._factor_lock = threading.Lock()    # building the LU (once)
         a_bound = max(math.sqrt(2.0 * self._prm[kn.P_PR] * self._prm[kn.P_DEPTH_MAX]), self._prm[kn.P_AMIN])
         self._keep_radius = 2.0 * (a_bound + 2.0 * self._prm[kn.P_LREST])
         self._tree = cKDTree(self._X[:self.n_surface])
@@ -502,12 +817,20 @@ class ReducedSimulation(Simulation):
         for k, v in self.__dict__.items():
             if k == "_factor":
                 setattr(new, k, None)
+            elif k in ("_col_lock", "_factor_lock"):
+                setattr(new, k, threading.Lock())
             elif k in self._SHARED:
                 setattr(new, k, v)
             else:
                 setattr(new, k, copy.deepcopy(v, memo))
-        new._res_start = self._res_start.copy()
-        new._res_len = self._res_len.copy()
+        with self._col_lock:
+            new._res_start = self._res_start.copy()
+            new._res_len = self._res_len.copy()
+            # views exactly as long as what is filled: an append on either side then reallocates
+            # instead of writing into the other's buffer
+            new._res_rows = self._res_rows[:self._res_used]
+            new._res_blk = self._res_blk[:self._res_used]
+            new._res_used = self._res_used
         return new
 
     # ------------------------------------------------------------------ build
@@ -520,10 +843,16 @@ class ReducedSimulation(Simulation):
         return self._S_free
 
     def _build_factor(self):
+        with self._factor_lock:
+            if self._factor is None:
+                self._build_factor_locked()
+
+    def _build_factor_locked(self):
         S, _, pts = self._free_system()
         sc = self.basis.scale3[self._free_v].reshape(-1)
         Ss = (sp.diags(sc) @ S).tocsr()
         self._factor = SparseFactor((Ss + Ss.T) * 0.5, pts)
+        self._factor.sparse()
 
     def _check_scene(self, s):
         w = "model.reduction"
@@ -557,35 +886,115 @@ class ReducedSimulation(Simulation):
 
     # ------------------------------------------------------------------ residual columns
     def _ensure_columns(self, idx):
+        """Residual columns for the patch's free vertices ``idx`` that have none (on the stepping
+        thread: one batched sparse solve, see :meth:`_residual_blocks`)."""
         need = [int(j) for j in idx if self._res_start[j] < 0 and self._free_v[j]]
         if not need:
             return
         t0 = time.perf_counter()
-        if self._factor is None:
-            self._build_factor()
-        S, _, _ = self._free_system()
-        sc = self.basis.scale3[self._free_v].reshape(-1)
-        nf = S.shape[0]
-        B = np.zeros((nf, 3 * len(need)))
-        for k, j in enumerate(need):
-            d = 3 * self._dof_of_vertex[j]
-            B[d:d + 3, 3 * k:3 * k + 3] = np.diag(sc[d:d + 3])
-        X = self._factor.solve(B)                                   # columns of S⁻¹
-        inv_lam = 1.0 / self.basis.lam
-        Xs = self._X[:self.n_surface]
-        for k, j in enumerate(need):
-            rows = np.array(self._tree.query_ball_point(Xs[j], self._keep_radius), dtype=np.int64)
-            rows = rows[self._free_v[rows]]
-            dofs = 3 * self._dof_of_vertex[rows]
-            col = X[:, 3 * k:3 * k + 3]
-            blk = np.stack([col[dofs], col[dofs + 1], col[dofs + 2]], axis=1)          # (m,3,3) S⁻¹[i, j]
-            blk -= np.einsum("iar,r,br->iab", self._U3[rows], inv_lam,
-                             self._U3[j] * self._S3[j][:, None])               # − Φ Λ⁻¹ Lᵀ, L = s ⊙ Φ
-            self._append_column(j, rows, blk)
-        self.residual_columns += len(need)
+        added = self._store(self._residual_blocks(need, batch=len(need)))
+        self.residual_columns += added
         self.residual_solve_s += time.perf_counter() - t0
         if time.monotonic() - self._res_saved_at > RESIDUAL_SAVE_EVERY_S:
             self.save_residual_cache()
+
+    def _store(self, blocks) -> int:
+        """Append [(j, rows, blk)] to the column store under its lock, skipping vertices another
+        thread filled meanwhile; returns how many were added."""
+        added = 0
+        with self._col_lock:
+            for j, rows, blk in blocks:
+                if self._res_start[j] < 0:
+                    self._append_column(j, rows, blk)
+                    added += 1
+        return added
+
+    def prefetch_columns(self, center, radius: float, budget_s: float = 0.02, batch: int = 8) -> int:
+        """Compute the residual columns of the free surface vertices within ``radius`` (m) of
+        ``center`` (m, the body's frame) that have none, nearest first, ``batch`` vertices per
+        sparse solve, until ``budget_s`` (s, wall) is spent — checked between batches, so one call
+        overruns it by at most one batch (level-6 sphere: ~6 ms per vertex in a batch of 8–16
+        neighbours, ~20 ms alone). Returns how many of those vertices still lack columns (0: all
+        known).
+
+        For a thread beside the one that steps: e.g. a loop ``while running:
+        sim.prefetch_columns(probe_centre, 3 * probe_radius, 0.05)`` ahead of the probe. The solves
+        (:func:`sparse_solve_rows`, :func:`residual_block`) release the GIL, so on a second core
+        they run beside :meth:`step`; the column store is appended under a lock that
+        :meth:`step` and :meth:`positions` also take (held for microseconds); a vertex both threads
+        compute at once is stored once. The first call builds the LU when there is none (after a
+        start from the cache: seconds at level 6, mostly in SuperLU)."""
+        c = np.asarray(center, dtype=np.float64).reshape(3)
+        if not (np.all(np.isfinite(c)) and math.isfinite(radius) and radius >= 0.0):
+            raise ValueError(f"prefetch_columns: got center {c}, radius {radius}; allowed: a finite point and radius ≥ 0 (m)")
+        if batch < 1:
+            raise ValueError(f"prefetch_columns: got batch {batch}; allowed: an integer ≥ 1")
+        t0 = time.perf_counter()
+        cand = np.array(self._tree.query_ball_point(c, radius), dtype=np.int64)
+        if len(cand) == 0:
+            return 0
+        cand = cand[np.argsort(np.linalg.norm(self._X[cand] - c, axis=1), kind="stable")]
+        missing = [int(j) for j in cand if self._free_v[j] and self._res_start[j] < 0]
+        done = 0
+        while done < len(missing) and time.perf_counter() - t0 < budget_s:
+            grp = [j for j in missing[done:done + batch] if self._res_start[j] < 0]
+            done += batch
+            if grp:
+                t1 = time.perf_counter()
+                added = self._store(self._residual_blocks(grp, batch=len(grp)))
+                with self._col_lock:
+                    self.residual_columns_prefetched += added
+                    self.residual_prefetch_s += time.perf_counter() - t1
+        return sum(1 for j in missing if self._res_start[j] < 0)
+
+    def _keep_rows(self, j):
+        """The free surface vertices within :attr:`_keep_radius` of vertex j (the rows kept)."""
+        rows = np.array(self._tree.query_ball_point(self._X[j], self._keep_radius), dtype=np.int64)
+        return rows[self._free_v[rows]]
+
+    def _residual_blocks(self, need, method="sparse", batch=1):
+        """[(j, rows, blk)] for the free vertices ``need``: blk[t] = G_res[rows[t], j] (3×3, m/N),
+        G_res = S⁻¹ − Φ Λ⁻¹ Lᵀ, S⁻¹ e = S_s⁻¹ (s ⊙ e). ``method``: "sparse" (rows only, by
+        :meth:`SparseFactor.rows`, ``batch`` vertices per solve) or "full" (three whole columns
+        per vertex by SuperLU's solve; the reference)."""
+        if self._factor is None:
+            self._build_factor()
+        sc = self.basis.scale3[self._free_v].reshape(-1)
+        inv_lam = 1.0 / self.basis.lam
+        rows_of = [self._keep_rows(j) for j in need]
+        cols = {}
+        if method == "full":
+            nf = len(sc)
+            B = np.zeros((nf, 3 * len(need)))
+            for k, j in enumerate(need):
+                d = 3 * self._dof_of_vertex[j]
+                B[d:d + 3, 3 * k:3 * k + 3] = np.diag(sc[d:d + 3])
+            X = self._factor.solve(B)                                   # columns of S⁻¹
+            for k, j in enumerate(need):
+                dofs = 3 * self._dof_of_vertex[rows_of[k]]
+                col = X[:, 3 * k:3 * k + 3]
+                cols[j] = np.stack([col[dofs], col[dofs + 1], col[dofs + 2]], axis=1)   # (m,3,3) S⁻¹[i, j]
+        elif method == "sparse":
+            for b0 in range(0, len(need), batch):
+                grp = need[b0:b0 + batch]
+                src = (3 * self._dof_of_vertex[np.array(grp)][:, None] + np.arange(3)).ravel()
+                want_v = np.unique(np.concatenate(rows_of[b0:b0 + batch]))
+                want = (3 * self._dof_of_vertex[want_v][:, None] + np.arange(3)).ravel()
+                Y = self._factor.rows(src, sc[src], np.arange(len(src)), len(src), want).reshape(len(want_v), 3, -1)
+                for k, j in enumerate(grp):
+                    rows = rows_of[b0 + k]
+                    lj = self._U3[j] * self._S3[j][:, None]
+                    cols[j] = residual_block(Y, np.searchsorted(want_v, rows), k, self._U3, rows, inv_lam, lj)
+            return [(j, rows_of[k], cols[j]) for k, j in enumerate(need)]
+        else:
+            raise ValueError(f"method: got {method!r}; allowed: 'sparse', 'full'")
+        out = []
+        for k, j in enumerate(need):
+            rows = rows_of[k]
+            blk = cols[j] - np.einsum("iar,r,br->iab", self._U3[rows], inv_lam,
+                                      self._U3[j] * self._S3[j][:, None])               # − Φ Λ⁻¹ Lᵀ, L = s ⊙ Φ
+            out.append((j, rows, blk))
+        return out
 
     def _load_residual_cache(self):
         try:
@@ -604,18 +1013,22 @@ class ReducedSimulation(Simulation):
     def save_residual_cache(self) -> None:
         """Write the residual columns computed so far next to the modes (a later run that touches
         the same vertices needs no LU solve for them)."""
-        if not self._use_cache or int(np.count_nonzero(self._res_start >= 0)) == self._res_saved_n:
-            return
-        u = self._res_used
+        with self._col_lock:
+            n_known = int(np.count_nonzero(self._res_start >= 0))
+            if not self._use_cache or n_known == self._res_saved_n:
+                return
+            u = self._res_used
+            start, length = self._res_start.copy(), self._res_len.copy()
+            rows, blk = self._res_rows[:u].copy(), self._res_blk[:u].copy()
         try:
             self._res_path.parent.mkdir(parents=True, exist_ok=True)
             tmp = self._res_path.with_suffix(".tmp.npz")
-            np.savez(tmp, start=self._res_start, length=self._res_len, rows=self._res_rows[:u], blk=self._res_blk[:u])
+            np.savez(tmp, start=start, length=length, rows=rows, blk=blk)
             os.replace(tmp, self._res_path)
         except OSError as exc:
             print(f"deform_sim_ros: residual cache not written ({exc})", file=sys.stderr)
             return
-        self._res_saved_n = int(np.count_nonzero(self._res_start >= 0))
+        self._res_saved_n = n_known
         self._res_saved_at = time.monotonic()
 
     def _append_column(self, j, rows, blk):
@@ -655,9 +1068,10 @@ class ReducedSimulation(Simulation):
                 cst[kn.C_LIST_N] = -1.0
                 cst[kn.C_LAST] = math.nan
             fvec = np.empty((max(nt, 1), 3))
-            force, e_res = modal_update(z, zd, self._trans, self._U3, self._S3, touched, nt, self._ct_v, wsum,
-                                        cst[C_NORMAL:C_NORMAL + 3], target, kt, STEP_COMPLIANCE, self._res_start,
-                                        self._res_len, self._res_rows, self._res_blk, self._wpos, fvec)
+            with self._col_lock:                          # a prefetch thread may be appending columns
+                force, e_res = modal_update(z, zd, self._trans, self._U3, self._S3, touched, nt, self._ct_v, wsum,
+                                            cst[C_NORMAL:C_NORMAL + 3], target, kt, STEP_COMPLIANCE, self._res_start,
+                                            self._res_len, self._res_rows, self._res_blk, self._wpos, fvec)
             if force > 0.0:
                 st.patch = (touched[:nt].copy(), fvec[:nt], e_res)
                 st.probe[:] = force * cst[C_NORMAL:C_NORMAL + 3]
@@ -693,7 +1107,8 @@ class ReducedSimulation(Simulation):
         u = (self._U3.reshape(-1, self.n_modes) @ st.modal[0]).reshape(-1, 3)
         if st.patch is not None:
             idx, fvec, _ = st.patch
-            add_residual_displacement(u, idx, fvec, self._res_start, self._res_len, self._res_rows, self._res_blk)
+            with self._col_lock:
+                add_residual_displacement(u, idx, fvec, self._res_start, self._res_len, self._res_rows, self._res_blk)
         return u
 
     def _sync(self):
