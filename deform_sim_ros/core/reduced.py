@@ -47,8 +47,36 @@ transient; both measured), less on finer meshes, whose patch vertices are lighte
 compliance plus the residual is wᵀ S⁻¹ w whatever R: the full model's held force. The columns of S⁻¹ for the patch's
 vertices come from the same sparse LU of S_s (refactorised on first contact after a start from
 the cache, when a column is first missing), three per vertex, computed when
-the patch first reaches a vertex and kept (rows within the largest patch's diameter) for the rest
-of the run.
+the patch first reaches a vertex (or earlier, by :meth:`ReducedSimulation.prefetch_columns` on
+another thread) and kept (rows within the largest patch's diameter) for the rest of the run.
+
+**The residual columns: sparse right-hand side, restricted rows.** Column j of S⁻¹ is needed only
+on the kept rows K_j (the free vertices within that diameter of j), and its right-hand side
+s_j e_j has three nonzeros. With the factor P_r S_s P_c = L U (SuperLU, diagonal pivots, L unit
+lower), :func:`sparse_solve_rows` solves L w = P_r b only on the reach of j's 3 DOFs in the graph
+of L (Gilbert & Peierls 1988, "Sparse partial pivoting in time proportional to arithmetic
+operations"; Davis, *Direct Methods for Sparse Linear Systems*, SIAM 2006, ch. 3), and U y = w
+only on the closure of K_j's DOFs in the graph of U's rows (y_i needs y_k for U_ik ≠ 0 only).
+Both sets are paths to the root of the factors' elimination trees (Davis §4.1; checked when the
+factor is built, else found by graph search), i.e. under the nested-dissection order the vertex's
+own leaf and the separators above it. Measured on this 2-core machine
+(``scripts/bench_residual_columns.py solve 4 5 6``, one run; full = SuperLU's solve of three whole
+right-hand sides, as before; ms per vertex, median of 12 vertices near the top):
+
+=========  =======  =============  ======================  ==================  =========================
+level      DOFs     nnz(L + U)     full, ms per vertex     sparse, ms/vertex   sparse, batch of 16 near
+=========  =======  =============  ======================  ==================  =========================
+4          6 915    1.5 M          5.2                     1.63                0.39
+5          27 639   7.4 M          19.7                    3.88                1.28
+6          110 547  35.1 M         101                     16.5                3.9
+=========  =======  =============  ======================  ==================  =========================
+
+At level 6 a vertex keeps 1354 vertices' rows (4064 DOFs); the reach is 2258 DOFs (1.6 M
+multiply-adds per column), the closure 8882 (3.5 M), against 35 M for a full solve; 84 % of the
+backward work is in the 5241 separator DOFs above the kept rows, whose rows of U are long: that,
+not the search, bounds it. Neighbours share those separators, so a batch of 16 neighbours costs
+little more than one vertex (closure 10 989 DOFs): 3.9 ms per vertex. Still above a 1 ms tick,
+hence the prefetch thread (:class:`ColumnPrefetcher`): the kernels release the GIL.
 
 Positions are reconstructed (x = X + Φ z + G_res f) only when asked for (mesh publish, snapshots,
 energy): :attr:`ReducedSimulation.positions`.
@@ -784,8 +812,11 @@ class ReducedSimulation(Simulation):
         self.residual_columns_prefetched = 0
         self.residual_prefetch_s = 0.0
         self._col_lock = threading.Lock()       # the column store (_res_*), see prefetch_columns
+        self._col_done = threading.Condition(self._col_lock)   # a vertex's columns were stored
+        self._res_busy = set()                  # vertices some thread is computing now
         self._factor_lock = threading.Lock()    # building the LU (once)
         a_bound = max(math.sqrt(2.0 * self._prm[kn.P_PR] * self._prm[kn.P_DEPTH_MAX]), self._prm[kn.P_AMIN])
+        self._a_bound = a_bound
         self._keep_radius = 2.0 * (a_bound + 2.0 * self._prm[kn.P_LREST])
         self._tree = cKDTree(self._X[:self.n_surface])
         self._res_path = cache_dir() / f"residual-{b.key[:32]}-{self._keep_radius:.6e}.npz"
@@ -817,12 +848,15 @@ class ReducedSimulation(Simulation):
         for k, v in self.__dict__.items():
             if k == "_factor":
                 setattr(new, k, None)
-            elif k in ("_col_lock", "_factor_lock"):
-                setattr(new, k, threading.Lock())
+            elif k in ("_col_lock", "_factor_lock", "_col_done", "_res_busy"):
+                continue
             elif k in self._SHARED:
                 setattr(new, k, v)
             else:
                 setattr(new, k, copy.deepcopy(v, memo))
+        new._col_lock, new._factor_lock = threading.Lock(), threading.Lock()
+        new._col_done = threading.Condition(new._col_lock)
+        new._res_busy = set()
         with self._col_lock:
             new._res_start = self._res_start.copy()
             new._res_len = self._res_len.copy()
@@ -886,27 +920,50 @@ class ReducedSimulation(Simulation):
 
     # ------------------------------------------------------------------ residual columns
     def _ensure_columns(self, idx):
-        """Residual columns for the patch's free vertices ``idx`` that have none (on the stepping
-        thread: one batched sparse solve, see :meth:`_residual_blocks`)."""
+        """Residual columns for the patch's free vertices ``idx`` that have none, on the stepping
+        thread: one batched sparse solve (:meth:`_residual_blocks`) for those no other thread is
+        computing, then a wait for those a prefetch thread is (:meth:`prefetch_columns`)."""
         need = [int(j) for j in idx if self._res_start[j] < 0 and self._free_v[j]]
         if not need:
             return
         t0 = time.perf_counter()
-        added = self._store(self._residual_blocks(need, batch=len(need)))
+        mine, theirs = self._claim(need)
+        added = self._compute_and_store(mine) if mine else 0
+        if theirs:
+            with self._col_done:
+                self._col_done.wait_for(lambda: all(j not in self._res_busy for j in theirs), timeout=30.0)
+            late = [j for j in theirs if self._res_start[j] < 0]       # the other thread failed or hung
+            if late:
+                mine, _ = self._claim(late)
+                added += self._compute_and_store(mine) if mine else 0
         self.residual_columns += added
         self.residual_solve_s += time.perf_counter() - t0
         if time.monotonic() - self._res_saved_at > RESIDUAL_SAVE_EVERY_S:
             self.save_residual_cache()
 
-    def _store(self, blocks) -> int:
-        """Append [(j, rows, blk)] to the column store under its lock, skipping vertices another
-        thread filled meanwhile; returns how many were added."""
-        added = 0
+    def _claim(self, need):
+        """(those of ``need`` this thread now computes, those another thread is computing)."""
         with self._col_lock:
-            for j, rows, blk in blocks:
-                if self._res_start[j] < 0:
-                    self._append_column(j, rows, blk)
-                    added += 1
+            mine = [j for j in need if self._res_start[j] < 0 and j not in self._res_busy]
+            theirs = [j for j in need if j in self._res_busy]
+            self._res_busy.update(mine)
+        return mine, theirs
+
+    def _compute_and_store(self, mine) -> int:
+        """Compute the claimed vertices ``mine`` in one batch and store them under the lock
+        (released whatever happens); returns how many were added."""
+        blocks = []
+        try:
+            blocks = self._residual_blocks(mine, batch=len(mine))
+        finally:
+            added = 0
+            with self._col_done:
+                for j, rows, blk in blocks:
+                    if self._res_start[j] < 0:
+                        self._append_column(j, rows, blk)
+                        added += 1
+                self._res_busy.difference_update(mine)
+                self._col_done.notify_all()
         return added
 
     def prefetch_columns(self, center, radius: float, budget_s: float = 0.02, batch: int = 8) -> int:
@@ -930,22 +987,33 @@ class ReducedSimulation(Simulation):
         if batch < 1:
             raise ValueError(f"prefetch_columns: got batch {batch}; allowed: an integer ≥ 1")
         t0 = time.perf_counter()
-        cand = np.array(self._tree.query_ball_point(c, radius), dtype=np.int64)
+        cand = np.asarray(self._tree.query_ball_point(c, radius), dtype=np.int64)
         if len(cand) == 0:
             return 0
+        cand = cand[self._free_v[cand] & (self._res_start[cand] < 0)]
         cand = cand[np.argsort(np.linalg.norm(self._X[cand] - c, axis=1), kind="stable")]
-        missing = [int(j) for j in cand if self._free_v[j] and self._res_start[j] < 0]
         done = 0
-        while done < len(missing) and time.perf_counter() - t0 < budget_s:
-            grp = [j for j in missing[done:done + batch] if self._res_start[j] < 0]
+        while done < len(cand) and time.perf_counter() - t0 < budget_s:
+            grp = cand[done:done + batch]
             done += batch
-            if grp:
+            mine, _ = self._claim([int(j) for j in grp])
+            if mine:
                 t1 = time.perf_counter()
-                added = self._store(self._residual_blocks(grp, batch=len(grp)))
+                added = self._compute_and_store(mine)
                 with self._col_lock:
                     self.residual_columns_prefetched += added
                     self.residual_prefetch_s += time.perf_counter() - t1
-        return sum(1 for j in missing if self._res_start[j] < 0)
+        return int(np.count_nonzero(self._res_start[cand] < 0))
+
+    @property
+    def prefetch_radius(self) -> float:
+        """A radius (m) for :meth:`prefetch_columns` around the probe's centre that holds every
+        vertex a patch can touch: √(r_p² + (a_max + l)²), r_p the probe radius, a_max the largest
+        patch radius (at the deepest allowed press), l the mean rest edge length (the patch's
+        closing ring). On the bench path (3 mm deep, level 6) the vertices first touched lay within
+        10.8 mm of the centre; this gives 19 mm."""
+        pr, lr = self._prm[kn.P_PR], self._prm[kn.P_LREST]
+        return float(math.hypot(pr, self._a_bound + lr))
 
     def _keep_rows(self, j):
         """The free surface vertices within :attr:`_keep_radius` of vertex j (the rows kept)."""
@@ -1172,3 +1240,71 @@ class ReducedSimulation(Simulation):
 
     def stability_margin(self) -> float:
         return 1.0
+
+
+class ColumnPrefetcher:
+    """A daemon thread that fills a :class:`ReducedSimulation`'s residual columns ahead of the
+    probe: for the latest centre c (m) given to :meth:`update` and its velocity v (m/s, from the
+    last two updates), first the vertices within ``radius`` (default
+    :attr:`ReducedSimulation.prefetch_radius`) of c, then those within it of c + v·``lead_s``,
+    nearest first, by :meth:`ReducedSimulation.prefetch_columns` in calls of ``budget_s`` each;
+    it waits ``idle_s`` when both are known. For a node stepping at 1 kHz on one thread:
+    ``pf = ColumnPrefetcher(sim)``; ``pf.update(probe_centre)`` each tick; ``pf.stop()``. The
+    solves release the GIL; a vertex the stepping thread needs while this thread computes it is
+    waited for, not computed twice — for at most one batch: ``batch`` = 4 vertices (~25 ms at level
+    6) trades that wait against the cheaper larger batches. An exception in the thread stops it and
+    is kept in :attr:`error`."""
+
+    def __init__(self, sim: ReducedSimulation, radius: float | None = None, lead_s: float = 0.2,
+                 budget_s: float = 0.02, batch: int = 4, idle_s: float = 0.005):
+        self.sim, self.lead_s, self.budget_s, self.batch, self.idle_s = sim, lead_s, budget_s, batch, idle_s
+        self.radius = sim.prefetch_radius if radius is None else float(radius)
+        self.error: BaseException | None = None
+        self._c = None                         # (centre, velocity)
+        self._last = None                      # (time, centre) of the last update
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="residual-prefetch", daemon=True)
+        self._thread.start()
+
+    def update(self, center) -> None:
+        """The probe's centre (m, the body's frame), or None (nothing to prefetch)."""
+        if center is None:
+            self._c = self._last = None
+            return
+        c = np.array(center, dtype=np.float64).reshape(3)
+        now = time.monotonic()
+        v = np.zeros(3) if self._c is None else self._c[1]
+        if self._last is None or now - self._last[0] > 1e-4:
+            if self._last is not None:
+                v = 0.8 * v + 0.2 * (c - self._last[1]) / (now - self._last[0])    # smoothed over ~5 updates
+            self._last = (now, c)
+        self._c = (c, v)
+        self._wake.set()
+
+    def _run(self):
+        try:
+            while not self._stop.is_set():
+                cv = self._c
+                left = 0
+                if cv is not None:
+                    c, v = cv
+                    left = self.sim.prefetch_columns(c, self.radius, self.budget_s, self.batch)
+                    if left == 0 and np.any(v != 0.0):
+                        left = self.sim.prefetch_columns(c + v * self.lead_s, self.radius, self.budget_s, self.batch)
+                if left == 0:
+                    self._wake.wait(self.idle_s)
+                    self._wake.clear()
+        except BaseException as exc:          # kept for the owner; the simulation is untouched
+            self.error = exc
+
+    def stop(self, timeout: float = 5.0) -> None:
+        self._stop.set()
+        self._wake.set()
+        self._thread.join(timeout)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.stop()
