@@ -290,6 +290,7 @@ def test_prefetch_columns_from_a_second_thread_while_stepping():
     and strokes: same forces as a run that computes them on first touch, and the prefetch call
     honours its time budget (one batch over at most)."""
     import threading
+    import time
     from deform_sim_ros.bench import reduced
 
     path = reduced.probe_path(scale=0.3)
@@ -312,6 +313,9 @@ def test_prefetch_columns_from_a_second_thread_while_stepping():
     th = threading.Thread(target=worker, daemon=True)
     th.start()
     try:
+        t_end = time.monotonic() + 10.0
+        while sim.residual_columns_prefetched == 0 and time.monotonic() < t_end:    # the probe's approach
+            time.sleep(0.001)
         sim.reset()
         F = np.zeros_like(F0)
         for k, c in enumerate(path):
@@ -327,3 +331,32 @@ def test_prefetch_columns_from_a_second_thread_while_stepping():
     np.testing.assert_allclose(F, F0, rtol=0, atol=1e-10 * np.abs(F0).max())
     with pytest.raises(ValueError, match="radius"):
         sim.prefetch_columns([0.0, 0.0, math.nan], 0.01)
+
+
+def test_column_prefetcher_runs_ahead_of_the_probe_and_stops():
+    """ColumnPrefetcher (the thread a node would run): fed the probe's centre each step, it fills
+    columns (the forces are those of a run without it) and stops cleanly."""
+    import time
+    from deform_sim_ros.bench import reduced
+    from deform_sim_ros.core.reduced import ColumnPrefetcher
+
+    path = reduced.probe_path(scale=0.2)
+    ref = Simulation(modal_scene(4, modes=20))
+    F0, _, _ = reduced.run_path(ref, path)
+    sim = Simulation(modal_scene(4, modes=20))
+    assert 0.01 < sim.prefetch_radius < 0.03
+    with ColumnPrefetcher(sim) as pf:
+        pf.update(path[0])
+        t_end = time.monotonic() + 10.0
+        while sim.residual_columns_prefetched == 0 and time.monotonic() < t_end:   # builds the LU, then columns
+            time.sleep(0.002)
+        sim.reset()
+        F = np.zeros_like(F0)
+        for k, c in enumerate(path):
+            pf.update(c)
+            sim.set_probe(c)
+            sim.step(1)
+            F[k] = sim.probe_force
+    assert not pf._thread.is_alive() and pf.error is None
+    assert sim.residual_columns_prefetched > 0
+    np.testing.assert_allclose(F, F0, rtol=0, atol=1e-10 * np.abs(F0).max())

@@ -54,8 +54,8 @@ another thread) and kept (rows within the largest patch's diameter) for the rest
 on the kept rows K_j (the free vertices within that diameter of j), and its right-hand side
 s_j e_j has three nonzeros. With the factor P_r S_s P_c = L U (SuperLU, diagonal pivots, L unit
 lower), :func:`sparse_solve_rows` solves L w = P_r b only on the reach of j's 3 DOFs in the graph
-of L (Gilbert & Peierls 1988, "Sparse partial pivoting in time proportional to arithmetic
-operations"; Davis, *Direct Methods for Sparse Linear Systems*, SIAM 2006, ch. 3), and U y = w
+of L (Gilbert & Peierls, "Sparse partial pivoting in time proportional to arithmetic
+operations", SIAM J. Sci. Stat. Comput. 9, 1988; Davis, *Direct Methods for Sparse Linear Systems*, SIAM 2006, ch. 3), and U y = w
 only on the closure of K_j's DOFs in the graph of U's rows (y_i needs y_k for U_ik ≠ 0 only).
 Both sets are paths to the root of the factors' elimination trees (Davis §4.1; checked when the
 factor is built, else found by graph search), i.e. under the nested-dissection order the vertex's
@@ -63,20 +63,26 @@ own leaf and the separators above it. Measured on this 2-core machine
 (``scripts/bench_residual_columns.py solve 4 5 6``, one run; full = SuperLU's solve of three whole
 right-hand sides, as before; ms per vertex, median of 12 vertices near the top):
 
-=========  =======  =============  ======================  ==================  =========================
-level      DOFs     nnz(L + U)     full, ms per vertex     sparse, ms/vertex   sparse, batch of 16 near
-=========  =======  =============  ======================  ==================  =========================
-4          6 915    1.5 M          5.2                     1.63                0.39
-5          27 639   7.4 M          19.7                    3.88                1.28
-6          110 547  35.1 M         101                     16.5                3.9
-=========  =======  =============  ======================  ==================  =========================
+=====  =======  ==========  ==============  ================  ==========  ==========  ===========
+level  DOFs     nnz(L + U)  kept rows       reach / closure   full        sparse      sparse, 16
+                            (DOFs)          (DOFs)                                    neighbours
+=====  =======  ==========  ==============  ================  ==========  ==========  ===========
+4      6 915    1.5 M       720             519 / 1 544       3.4         1.28        0.39
+5      27 639   7.4 M       1 545           1 108 / 3 492     21.7        4.74        1.78
+6      110 547  35.1 M      4 064           2 258 / 8 882     124.9       16.6        3.79
+=====  =======  ==========  ==============  ================  ==========  ==========  ===========
 
-At level 6 a vertex keeps 1354 vertices' rows (4064 DOFs); the reach is 2258 DOFs (1.6 M
-multiply-adds per column), the closure 8882 (3.5 M), against 35 M for a full solve; 84 % of the
-backward work is in the 5241 separator DOFs above the kept rows, whose rows of U are long: that,
-not the search, bounds it. Neighbours share those separators, so a batch of 16 neighbours costs
-little more than one vertex (closure 10 989 DOFs): 3.9 ms per vertex. Still above a 1 ms tick,
-hence the prefetch thread (:class:`ColumnPrefetcher`): the kernels release the GIL.
+At level 6 that is 1.6 M multiply-adds per column forward and 3.5 M backward against 35 M for a
+full solve (values equal to round-off: ``test_core_reduced.py``). What bounds it is not the search
+but the separators: 84 % of the backward work is in the 5241 separator DOFs above the kept rows,
+whose rows of U are long (16 % in the kept rows themselves; level 4: 55 %). Neighbours share
+those separators, so a batch of neighbours in one solve (m right-hand sides, the union of their
+sets) costs little more than one vertex: 6.1 / 4.3 / 3.8 ms per vertex for 4 / 8 / 16 (closure
+8 334–8 730 DOFs). The kernels run at 1–4 G multiply-adds/s on one core (the wider the batch, the
+faster), near what this method can do there, and still above a 1 ms tick: hence :meth:`ReducedSimulation.prefetch_columns`
+and :class:`ColumnPrefetcher`, a thread that fills the columns around and ahead of the probe
+while the stepping thread runs (the kernels are ``nogil``; the column store is appended under a
+lock; a vertex both threads want is computed once).
 
 Positions are reconstructed (x = X + Φ z + G_res f) only when asked for (mesh publish, snapshots,
 energy): :attr:`ReducedSimulation.positions`.
@@ -885,8 +891,9 @@ class ReducedSimulation(Simulation):
         S, _, pts = self._free_system()
         sc = self.basis.scale3[self._free_v].reshape(-1)
         Ss = (sp.diags(sc) @ S).tocsr()
-        self._factor = SparseFactor((Ss + Ss.T) * 0.5, pts)
-        self._factor.sparse()
+        factor = SparseFactor((Ss + Ss.T) * 0.5, pts)
+        factor.sparse()                           # before it is published to other threads
+        self._factor = factor
 
     def _check_scene(self, s):
         w = "model.reduction"
