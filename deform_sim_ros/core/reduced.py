@@ -962,6 +962,7 @@ class ReducedSimulation(Simulation):
         blocks = []
         try:
             blocks = self._residual_blocks(mine, batch=len(mine))
+            self._reserve(sum(len(rows) for _, rows, _ in blocks))
         finally:
             added = 0
             with self._col_done:
@@ -972,6 +973,29 @@ class ReducedSimulation(Simulation):
                 self._res_busy.difference_update(mine)
                 self._col_done.notify_all()
         return added
+
+    def _reserve(self, extra: int) -> None:
+        """Room for ``extra`` more rows in the column store, the growth copied outside the lock
+        (filled slots never change: only what was appended meanwhile is copied under it), so a
+        stepping thread waits for no large copy (level 6: 280 vertices × 1354 rows are 27 MB)."""
+        while True:
+            with self._col_lock:
+                used, rows, blk = self._res_used, self._res_rows, self._res_blk
+                if used + extra <= len(rows):
+                    return
+            cap = max(2 * len(rows), used + extra, 4096)
+            r2 = np.empty(cap, dtype=np.int64)
+            b2 = np.empty((cap, 3, 3))
+            r2[:used] = rows[:used]
+            b2[:used] = blk[:used]
+            with self._col_lock:
+                if self._res_rows is rows:                 # nobody grew it meanwhile
+                    u = self._res_used
+                    r2[used:u] = rows[used:u]
+                    b2[used:u] = blk[used:u]
+                    self._res_rows, self._res_blk = r2, b2
+                    if u + extra <= cap:
+                        return
 
     def prefetch_columns(self, center, radius: float, budget_s: float = 0.02, batch: int = 8) -> int:
         """Compute the residual columns of the free surface vertices within ``radius`` (m) of
@@ -1258,12 +1282,13 @@ class ColumnPrefetcher:
     it waits ``idle_s`` when both are known. For a node stepping at 1 kHz on one thread:
     ``pf = ColumnPrefetcher(sim)``; ``pf.update(probe_centre)`` each tick; ``pf.stop()``. The
     solves release the GIL; a vertex the stepping thread needs while this thread computes it is
-    waited for, not computed twice — for at most one batch: ``batch`` = 4 vertices (~25 ms at level
-    6) trades that wait against the cheaper larger batches. An exception in the thread stops it and
-    is kept in :attr:`error`."""
+    waited for, not computed twice — for at most one batch (``batch`` = 8 vertices: ~35 ms at
+    level 6; in a paced 1 kHz loop over the bench path batches of 8 kept ahead of the probe
+    better than 4, and 2 fell behind: throughput matters more than the wait). An exception in the
+    thread stops it and is kept in :attr:`error`."""
 
     def __init__(self, sim: ReducedSimulation, radius: float | None = None, lead_s: float = 0.2,
-                 budget_s: float = 0.02, batch: int = 4, idle_s: float = 0.005):
+                 budget_s: float = 0.05, batch: int = 8, idle_s: float = 0.005):
         self.sim, self.lead_s, self.budget_s, self.batch, self.idle_s = sim, lead_s, budget_s, batch, idle_s
         self.radius = sim.prefetch_radius if radius is None else float(radius)
         self.error: BaseException | None = None
