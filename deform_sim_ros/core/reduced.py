@@ -1001,8 +1001,8 @@ class ReducedSimulation(Simulation):
         """Compute the residual columns of the free surface vertices within ``radius`` (m) of
         ``center`` (m, the body's frame) that have none, nearest first, ``batch`` vertices per
         sparse solve, until ``budget_s`` (s, wall) is spent — checked between batches, so one call
-        overruns it by at most one batch (level-6 sphere: ~6 ms per vertex in a batch of 8–16
-        neighbours, ~20 ms alone). Returns how many of those vertices still lack columns (0: all
+        overruns it by at most one batch (level-6 sphere: 4.3 / 3.8 ms per vertex in a batch of 8 /
+        16 neighbours, 17 ms alone). Returns how many of those vertices still lack columns (0: all
         known).
 
         For a thread beside the one that steps: e.g. a loop ``while running:
