@@ -89,8 +89,6 @@ from ..ros.rate import RateLoop
 from ..ros.stats import Ring
 from ..ros.local_model import LOCAL_MODEL_FIELDS
 
-PREFETCH_RATE_HZ = 100.0      # column_prefetch: how often the prefetch thread looks at the probe
-PREFETCH_BUDGET_S = 0.05      # ... and the most it solves per look (s; one batch more at worst)
 MESH_PROCESS_MIN_TRIANGLES = 20000   # mesh_publisher 'auto': a child process from this many triangles
 
 SPEC = [
@@ -267,10 +265,7 @@ class SimNode(Node):
                       if p.mesh_rate_hz > 0 else None)
         self._diag = RateLoop(p.diagnostics_rate_hz, lambda k: self._diagnostics_tick(), "diagnostics",
                               on_error=self._loop_error)
-        self._prefetch = None
-        if p.column_prefetch and hasattr(self.sim, "prefetch_columns") and self.sim.has_contact:
-            self._prefetch_radius = self.sim.prefetch_radius
-            self._prefetch = RateLoop(PREFETCH_RATE_HZ, self._prefetch_tick, "prefetch", on_error=self._loop_error)
+        self._prefetcher = None                         # started in start()
         P.live(self, SPEC, self._apply)
 
     def _apply(self, p, changed):
@@ -305,8 +300,9 @@ class SimNode(Node):
         if self._mesh is not None:
             self._mesh.start()
         self._diag.start()
-        if self._prefetch is not None:
-            self._prefetch.start()
+        if self.p.column_prefetch and hasattr(self.sim, "prefetch_columns") and self.sim.has_contact:
+            from ..core.reduced import ColumnPrefetcher
+            self._prefetcher = ColumnPrefetcher(self.sim)
         self.get_logger().info(
             f"ready: scene {self.p.scene!r} ({len(self.sim.positions)} vertices, {len(self.sim.faces)} "
             f"triangles), dt {self.sim.dt:g} s × {self.n_sub} per tick at {self.p.physics_rate_hz:g} Hz, "
@@ -316,7 +312,7 @@ class SimNode(Node):
         """Stop the three loops within ~one tick: all are asked first, the mesh and diagnostics
         waits for the physics thread are released, then each is joined."""
         self._closing = True
-        loops = [lp for lp in (self._physics, self._mesh, self._diag, self._prefetch) if lp is not None]
+        loops = [lp for lp in (self._physics, self._mesh, self._diag) if lp is not None]
         for loop in loops:
             loop.request_stop()
         self._frame_ready.set()
@@ -325,6 +321,8 @@ class SimNode(Node):
             loop.join(2.0)
         if self._mesh_proc is not None:
             self._mesh_proc.close()
+        if self._prefetcher is not None:
+            self._prefetcher.stop(2.0)
 
     def _loop_error(self, e):
         if self.context.ok():               # not the context going down under a loop at SIGINT
@@ -386,6 +384,8 @@ class SimNode(Node):
             return
         with self._lock:
             self._latest = c
+        if self._prefetcher is not None:
+            self._prefetcher.update(c)
 
     def _on_reset(self, request, response):
         self._reset_done.clear()
@@ -480,15 +480,6 @@ class SimNode(Node):
         if n > self.peak_force:
             self.peak_force = n
         return (fx, fy, fz, 0.0, 0.0, 0.0)
-
-    # ------------------------------------------------------------- column prefetch (reduced models)
-    def _prefetch_tick(self, _k: int):
-        """The residual columns within prefetch_radius of the latest probe centre, computed here
-        (the solves release the GIL: the second core) before the patch reaches them."""
-        with self._lock:
-            c = self._latest
-        if c is not None and not self._closing:
-            self.sim.prefetch_columns(c, self._prefetch_radius, PREFETCH_BUDGET_S)
 
     # ------------------------------------------------------------- mesh (30 Hz thread)
     def _mesh_tick(self, _k: int):
@@ -600,7 +591,9 @@ class SimNode(Node):
                            "residual_solve_in_step_s": f"{sim.residual_solve_s:.3f}",
                            "residual_columns_prefetched": getattr(sim, "residual_columns_prefetched", 0),
                            "residual_prefetch_s": f"{getattr(sim, 'residual_prefetch_s', 0.0):.3f}",
-                           "residual_columns_loaded": sim.residual_columns_loaded})
+                           "residual_columns_loaded": sim.residual_columns_loaded,
+                           "column_prefetch": "off" if self._prefetcher is None else
+                           ("stopped: " + repr(self._prefetcher.error) if self._prefetcher.error else "on")})
         if lp.realtime.startswith("refused") and not self._rt_warned:
             self._rt_warned = True
             self.get_logger().warning(f"realtime_priority {self.p.realtime_priority}: {lp.realtime}; "
