@@ -62,6 +62,9 @@ sys.path.insert(0, str(REPO))
 TOP = 0.1 + 0.01            # sphere radius + probe radius, m
 
 
+EXTRA_SIM_PARAMS = {}        # --sim-param k:=v (table A)
+
+
 def _env():
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1",
                PYTHONPATH=str(REPO))
@@ -178,7 +181,8 @@ def bench_rate(b: Bench, env, log_dir, seconds, spin_us, rt=0, scene="sphere", m
     from deform_sim_ros.ros.rate import RateLoop
 
     sim = _start("sim_node", {"scene": scene, "mesh_rate_hz": 30.0, "spin_window_us": spin_us,
-                              "realtime_priority": rt, "mesh_publisher": mesh_publisher}, env, log_dir)
+                              "realtime_priority": rt, "mesh_publisher": mesh_publisher, **EXTRA_SIM_PARAMS},
+                 env, log_dir)
     enc = cdr.pose_stamped_encoder("world")
     try:
         b.wait(lambda: len(b.wrench_rx) > 100 and b.probe_pub.get_subscription_count() > 0, 120, "sim_node")
@@ -501,6 +505,8 @@ def main(argv=None):
                     help="table A: sim_node mesh_publisher values to compare, side by side (e.g. thread,process)")
     ap.add_argument("--busy", type=int, default=0,
                     help="table A: also run every row with this many CPU-bound neighbour processes (a busy machine)")
+    ap.add_argument("--sim-param", action="append", default=[], metavar="NAME:=VALUE",
+                    help="table A: an extra sim_node parameter (repeatable)")
     ap.add_argument("--mesh-sink", action="store_true",
                     help="table A: a viewer's stand-in subscribes /deformable/mesh in its own process")
     ap.add_argument("--skip-rate", action="store_true")
@@ -516,6 +522,9 @@ def main(argv=None):
         return echo_node_main()
     if a.mesh_sink_node:
         return mesh_sink_main()
+    for kv in a.sim_param:
+        k, _, v = kv.partition(":=")
+        EXTRA_SIM_PARAMS[k] = v
     env = _env()
     log_dir = Path(tempfile.mkdtemp(prefix="bench_ros_"))
     load = os.getloadavg()

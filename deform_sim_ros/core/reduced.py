@@ -831,6 +831,9 @@ class ReducedSimulation(Simulation):
         self.residual_columns_loaded = 0
         self.residual_solve_s = 0.0
         self.residual_columns_prefetched = 0
+        #: the stepping thread writes new residual columns to the cache every RESIDUAL_SAVE_EVERY_S;
+        #: a ColumnPrefetcher takes that over (its thread, at low priority, and at its stop)
+        self.save_while_stepping = True
         self.residual_prefetch_s = 0.0
         self._col_lock = threading.Lock()       # the column store (_res_*), see prefetch_columns
         self._col_done = threading.Condition(self._col_lock)   # a vertex's columns were stored
@@ -897,6 +900,16 @@ class ReducedSimulation(Simulation):
             self._S_free = (S, np.repeat(self._mass, 3)[free], self._X[self._free_v])
         return self._S_free
 
+    def prepare_columns(self) -> float:
+        """Build now the sparse LU that residual columns are solved from (after a start from the
+        cache there is none until a column is first missing): seconds at level 6, part of it in
+        scipy code that holds the GIL — so a node does it before it starts stepping, not while a
+        prefetch thread runs beside its physics thread. Returns the seconds it took (0: built)."""
+        t0 = time.perf_counter()
+        if self._factor is None:
+            self._build_factor()
+        return time.perf_counter() - t0
+
     def _build_factor(self):
         with self._factor_lock:
             if self._factor is None:
@@ -943,24 +956,21 @@ class ReducedSimulation(Simulation):
     # ------------------------------------------------------------------ residual columns
     def _ensure_columns(self, idx):
         """Residual columns for the patch's free vertices ``idx`` that have none, on the stepping
-        thread: one batched sparse solve (:meth:`_residual_blocks`) for those no other thread is
-        computing, then a wait for those a prefetch thread is (:meth:`prefetch_columns`)."""
+        thread: one batched sparse solve (:meth:`_residual_blocks`), those a prefetch thread is
+        computing too (:meth:`prefetch_columns`; not waited for, see below)."""
         need = [int(j) for j in idx if self._res_start[j] < 0 and self._free_v[j]]
         if not need:
             return
         t0 = time.perf_counter()
         mine, theirs = self._claim(need)
-        added = self._compute_and_store(mine) if mine else 0
-        if theirs:
-            with self._col_done:
-                self._col_done.wait_for(lambda: all(j not in self._res_busy for j in theirs), timeout=30.0)
-            late = [j for j in theirs if self._res_start[j] < 0]       # the other thread failed or hung
-            if late:
-                mine, _ = self._claim(late)
-                added += self._compute_and_store(mine) if mine else 0
+        # those a prefetch thread is computing are computed here too, not waited for: that thread
+        # runs at a low priority (ColumnPrefetcher.nice), and a stepping thread that waited for it
+        # on a busy machine was held for 7 s (priority inversion); whichever finishes first is
+        # stored, the other is dropped (_compute_and_store stores a vertex once)
+        added = self._compute_and_store(mine, also=theirs)
         self.residual_columns += added
         self.residual_solve_s += time.perf_counter() - t0
-        if time.monotonic() - self._res_saved_at > RESIDUAL_SAVE_EVERY_S:
+        if self.save_while_stepping and time.monotonic() - self._res_saved_at > RESIDUAL_SAVE_EVERY_S:
             self.save_residual_cache()
 
     def _claim(self, need):
@@ -971,12 +981,16 @@ class ReducedSimulation(Simulation):
             self._res_busy.update(mine)
         return mine, theirs
 
-    def _compute_and_store(self, mine) -> int:
-        """Compute the claimed vertices ``mine`` in one batch and store them under the lock
-        (released whatever happens); returns how many were added."""
+    def _compute_and_store(self, mine, also=()) -> int:
+        """Compute the claimed vertices ``mine`` (and ``also``, claimed by another thread) in one
+        batch and store those still missing under the lock (released whatever happens); returns how
+        many were added."""
         blocks = []
+        todo = list(mine) + [j for j in also if j not in mine]
+        if not todo:
+            return 0
         try:
-            blocks = self._residual_blocks(mine, batch=len(mine))
+            blocks = self._residual_blocks(todo, batch=len(todo))
             self._reserve(sum(len(rows) for _, rows, _ in blocks))
         finally:
             added = 0
@@ -1306,6 +1320,22 @@ class ReducedSimulation(Simulation):
         return 1.0
 
 
+PREFETCH_NICE = 19      # the prefetch thread's nice value: a contended core goes to the stepping thread
+
+
+def set_thread_nice(nice: int) -> bool:
+    """Raise the calling thread's nice value to ``nice`` (Linux: a thread's priority is its own;
+    raising it needs no privilege). Under CFS a nice-19 thread gets ~1.5 % of a core that a nice-0
+    thread also wants (weights 15 vs 1024), so work done "beside" a real-time loop stays beside it
+    on a busy machine. False where the platform refuses."""
+    try:
+        tid = threading.get_native_id()
+        os.setpriority(os.PRIO_PROCESS, tid, max(os.getpriority(os.PRIO_PROCESS, tid), int(nice)))
+        return True
+    except (AttributeError, OSError):
+        return False
+
+
 class ColumnPrefetcher:
     """A daemon thread that fills a :class:`ReducedSimulation`'s residual columns ahead of the
     probe: for the latest centre c (m) given to :meth:`update` and its velocity v (m/s, from the
@@ -1314,21 +1344,25 @@ class ColumnPrefetcher:
     nearest first, by :meth:`ReducedSimulation.prefetch_columns` in calls of ``budget_s`` each;
     it waits ``idle_s`` when both are known. For a node stepping at 1 kHz on one thread:
     ``pf = ColumnPrefetcher(sim)``; ``pf.update(probe_centre)`` each tick; ``pf.stop()``. The
-    solves release the GIL; a vertex the stepping thread needs while this thread computes it is
-    waited for, not computed twice — for at most one batch (``batch`` = 8 vertices: ~35 ms at
-    level 6; in a paced 1 kHz loop over the bench path batches of 8 kept ahead of the probe
-    better than 4, and 2 fell behind: throughput matters more than the wait). An exception in the
-    thread stops it and is kept in :attr:`error`."""
+    solves release the GIL, and the thread runs at nice ``nice`` (19: a contended core goes to
+    the stepping thread). A vertex the stepping thread needs while this thread computes it is
+    computed there too rather than waited for (waiting on a low-priority thread is a priority
+    inversion: 7 s once in sim_node on a busy machine); the first result is stored. ``batch`` =
+    8 vertices (~35 ms at level 6): in a paced 1 kHz loop over the bench path batches of 8 kept
+    ahead of the probe better than 4, and 2 fell behind. An exception in the thread stops it and
+    is kept in :attr:`error`."""
 
     def __init__(self, sim: ReducedSimulation, radius: float | None = None, lead_s: float = 0.2,
-                 budget_s: float = 0.05, batch: int = 8, idle_s: float = 0.005):
+                 budget_s: float = 0.05, batch: int = 8, idle_s: float = 0.005, nice: int = PREFETCH_NICE):
         self.sim, self.lead_s, self.budget_s, self.batch, self.idle_s = sim, lead_s, budget_s, batch, idle_s
+        self.nice = int(nice)
         self.radius = sim.prefetch_radius if radius is None else float(radius)
         self.error: BaseException | None = None
         self._c = None                         # (centre, velocity)
         self._last = None                      # (time, centre) of the last update
         self._wake = threading.Event()
         self._stop = threading.Event()
+        sim.save_while_stepping = False        # this thread writes the cache (a 10-100 MB write)
         self._thread = threading.Thread(target=self._run, name="residual-prefetch", daemon=True)
         self._thread.start()
 
@@ -1349,6 +1383,7 @@ class ColumnPrefetcher:
 
     def _run(self):
         try:
+            set_thread_nice(self.nice)
             while not self._stop.is_set():
                 cv = self._c
                 left = 0
@@ -1357,6 +1392,8 @@ class ColumnPrefetcher:
                     left = self.sim.prefetch_columns(c, self.radius, self.budget_s, self.batch)
                     if left == 0 and np.any(v != 0.0):
                         left = self.sim.prefetch_columns(c + v * self.lead_s, self.radius, self.budget_s, self.batch)
+                if time.monotonic() - self.sim._res_saved_at > RESIDUAL_SAVE_EVERY_S:
+                    self.sim.save_residual_cache()
                 if left == 0:
                     self._wake.wait(self.idle_s)
                     self._wake.clear()
@@ -1364,9 +1401,13 @@ class ColumnPrefetcher:
             self.error = exc
 
     def stop(self, timeout: float = 5.0) -> None:
+        """Stop the thread and write the columns computed so far to the cache (the next start
+        from the cache has them); the stepping thread saves again from then on."""
         self._stop.set()
         self._wake.set()
         self._thread.join(timeout)
+        self.sim.save_residual_cache()
+        self.sim.save_while_stepping = True
 
     def __enter__(self):
         return self

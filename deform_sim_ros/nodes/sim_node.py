@@ -266,6 +266,10 @@ class SimNode(Node):
         self._diag = RateLoop(p.diagnostics_rate_hz, lambda k: self._diagnostics_tick(), "diagnostics",
                               on_error=self._loop_error)
         self._prefetcher = None                         # started in start()
+        self._prefetch_on = bool(p.column_prefetch and hasattr(self.sim, "prefetch_columns") and self.sim.has_contact)
+        if self._prefetch_on:               # the LU now, not in the prefetch thread beside the physics
+            t_lu = self.sim.prepare_columns()
+            self.get_logger().info(f"residual columns: sparse LU ready ({t_lu:.1f} s), prefetch on")
         P.live(self, SPEC, self._apply)
 
     def _apply(self, p, changed):
@@ -300,7 +304,7 @@ class SimNode(Node):
         if self._mesh is not None:
             self._mesh.start()
         self._diag.start()
-        if self.p.column_prefetch and hasattr(self.sim, "prefetch_columns") and self.sim.has_contact:
+        if self._prefetch_on:
             from ..core.reduced import ColumnPrefetcher
             self._prefetcher = ColumnPrefetcher(self.sim)
         self.get_logger().info(

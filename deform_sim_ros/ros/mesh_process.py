@@ -30,6 +30,7 @@ import time
 import numpy as np
 
 READY_TIMEOUT_S = 60.0      # imports + a DDS participant; seconds on a loaded machine
+MESH_NICE = 10              # the mesh process's nice increment (the physics thread has priority)
 PARENT_CHECK_S = 1.0        # the child looks for its parent at least this often
 
 
@@ -126,6 +127,10 @@ class MeshProcess:
 def child_main(conn, faces, rest, frame_id, topic, node_name, namespace, full_scale_m, parent_pid):
     """The child: one node with one publisher; encodes and publishes each frame it is sent."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        os.nice(MESH_NICE)                    # a contended core goes to sim_node's physics thread
+    except OSError:
+        pass
     try:
         import rclpy
         from rclpy.node import Node
