@@ -261,8 +261,12 @@ def test_sparse_residual_columns_equal_the_full_solves():
     sim._ensure_columns(np.array(need))
     for j, rows, blk in ref:
         s, n = sim._res_start[j], sim._res_len[j]
-        np.testing.assert_array_equal(sim._res_rows[s:s + n], rows)
-        assert np.abs(sim._res_blk[s:s + n] - blk).max() <= 1e-10 * np.abs(blk).max()
+        o = np.argsort(rows)                       # stored nearest vertex j first
+        so = np.argsort(sim._res_rows[s:s + n])
+        np.testing.assert_array_equal(sim._res_rows[s:s + n][so], rows[o])
+        assert np.abs(sim._res_blk[s:s + n][so] - blk[o]).max() <= 1e-10 * np.abs(blk).max()
+        d = np.linalg.norm(np.asarray(sim.rest_positions)[sim._res_rows[s:s + n]] - np.asarray(sim.rest_positions)[j], axis=1)
+        assert np.all(np.diff(d) >= -1e-15)
 
 
 def test_sparse_rows_handle_superlus_row_and_column_permutations():

@@ -651,19 +651,40 @@ def modal_transition(lam: np.ndarray, c: float, dt: float) -> np.ndarray:
 
 # ----------------------------------------------------------------------------- compiled helpers
 @njit(cache=True, nogil=True)
-def residual_compliance(idx, G, n, start, length, rows, blk, wpos):
+def residual_compliance(idx, G, n, start, length, rows, blk, wpos, X):
     """wᵀ G_res w for w = Σ_k G_k n e_idx[k] (m/N), from the cached residual columns
-    (``blk[t]`` = G_res[rows[t], j] (3×3) for t in start[j] … start[j] + length[j])."""
-    for k in range(idx.shape[0]):
+    (``blk[t]`` = G_res[rows[t], j] (3×3) for t in start[j] … start[j] + length[j]).
+
+    A column's rows are stored nearest j first (:meth:`ReducedSimulation._append_column`), so
+    its walk stops at the first row farther from X_j than any patch vertex can be: |X_j − c| +
+    r_P, c the patch's centroid and r_P its largest distance from c (rest positions X, m). A
+    patch of a few mm reads a few % of a level-6 column's 1354 rows; the sum is unchanged."""
+    nt = idx.shape[0]
+    cx = cy = cz = 0.0
+    for k in range(nt):
         wpos[idx[k]] = G[k]
+        cx += X[idx[k], 0]
+        cy += X[idx[k], 1]
+        cz += X[idx[k], 2]
+    cx, cy, cz = cx / nt, cy / nt, cz / nt
+    r_p = 0.0
+    for k in range(nt):
+        d = math.sqrt((X[idx[k], 0] - cx) ** 2 + (X[idx[k], 1] - cy) ** 2 + (X[idx[k], 2] - cz) ** 2)
+        r_p = max(r_p, d)
     g = 0.0
-    for q in range(idx.shape[0]):
+    for q in range(nt):
         j = idx[q]
         s = start[j]
         if s < 0:
             continue
+        xj, yj, zj = X[j, 0], X[j, 1], X[j, 2]
+        lim = math.sqrt((xj - cx) ** 2 + (yj - cy) ** 2 + (zj - cz) ** 2) + r_p
+        lim2 = lim * lim * (1.0 + 1e-9) + 1e-30
         for t in range(s, s + length[j]):
-            gi = wpos[rows[t]]
+            i = rows[t]
+            if (X[i, 0] - xj) ** 2 + (X[i, 1] - yj) ** 2 + (X[i, 2] - zj) ** 2 > lim2:
+                break
+            gi = wpos[i]
             if gi == 0.0:
                 continue
             acc = 0.0
@@ -736,7 +757,7 @@ def count_missing(touched, nt, start, free_v):
 
 @njit(cache=True, nogil=True)
 def modal_update(z, zd, trans, U3, S3, touched, nt, ct_v, wsum, nrm, target, kt, kappa,
-                 start, length, rows, blk, wpos, fvec):
+                 start, length, rows, blk, wpos, fvec, X):
     """One step of eq. 1 with the patch load of the module docstring, in place on z, ż.
 
     ``touched[:nt]`` and ``ct_v[:, 4]/wsum`` are :func:`.contact.closed_patch`'s patch (its
@@ -770,7 +791,7 @@ def modal_update(z, zd, trans, U3, S3, touched, nt, ct_v, wsum, nrm, target, kt,
     g_step = 0.0
     for m in range(R):
         g_step += a_u[m] * trans[m, 4] * a_l[m]
-    g_res = max(residual_compliance(touched[:nt], G, nrm, start, length, rows, blk, wpos), 0.0)
+    g_res = max(residual_compliance(touched[:nt], G, nrm, start, length, rows, blk, wpos, X), 0.0)
     g = kappa * g_step + g_res + (1.0 / kt if kt > 0.0 else 0.0)
     force = (target - un_free) / g
     for m in range(R):
@@ -1133,7 +1154,12 @@ class ReducedSimulation(Simulation):
         if start.shape != self._res_start.shape:
             return
         self._res_start, self._res_len = start.astype(np.int64), length.astype(np.int64)
-        self._res_rows, self._res_blk = rows.astype(np.int64), blk
+        rows, blk = rows.astype(np.int64), np.array(blk)
+        for j in np.flatnonzero(self._res_start >= 0):          # nearest first (a cache written before)
+            a, b = self._res_start[j], self._res_start[j] + self._res_len[j]
+            o = np.argsort(np.sum((self._X[rows[a:b]] - self._X[j]) ** 2, axis=1), kind="stable")
+            rows[a:b], blk[a:b] = rows[a:b][o], blk[a:b][o]
+        self._res_rows, self._res_blk = rows, blk
         self._res_used = len(rows)
         self.residual_columns_loaded = int(np.count_nonzero(start >= 0))
         self._res_saved_n = self.residual_columns_loaded
@@ -1160,6 +1186,9 @@ class ReducedSimulation(Simulation):
         self._res_saved_at = time.monotonic()
 
     def _append_column(self, j, rows, blk):
+        """Store column j's rows (nearest X_j first: :func:`residual_compliance` stops early)."""
+        order = np.argsort(np.sum((self._X[rows] - self._X[j]) ** 2, axis=1), kind="stable")
+        rows, blk = rows[order], blk[order]
         m = len(rows)
         if self._res_used + m > len(self._res_rows):
             cap = max(2 * len(self._res_rows), self._res_used + m, 4096)
@@ -1199,7 +1228,7 @@ class ReducedSimulation(Simulation):
             with self._col_lock:                          # a prefetch thread may be appending columns
                 force, e_res = modal_update(z, zd, self._trans, self._U3, self._S3, touched, nt, self._ct_v, wsum,
                                             cst[C_NORMAL:C_NORMAL + 3], target, kt, STEP_COMPLIANCE, self._res_start,
-                                            self._res_len, self._res_rows, self._res_blk, self._wpos, fvec)
+                                            self._res_len, self._res_rows, self._res_blk, self._wpos, fvec, self._X)
             if force > 0.0:
                 st.patch = (touched[:nt].copy(), fvec[:nt], e_res)
                 st.probe[:] = force * cst[C_NORMAL:C_NORMAL + 3]
