@@ -853,7 +853,8 @@ class ReducedSimulation(Simulation):
         self.residual_solve_s = 0.0
         self.residual_columns_prefetched = 0
         #: the stepping thread writes new residual columns to the cache every RESIDUAL_SAVE_EVERY_S;
-        #: a ColumnPrefetcher takes that over (its thread, at low priority, and at its stop)
+        #: with a ColumnPrefetcher they are written at its stop instead (a write of the store,
+        #: 80 MB after a few strokes at level 6, holds the GIL for tens of ms in numpy's copies)
         self.save_while_stepping = True
         self.residual_prefetch_s = 0.0
         self._col_lock = threading.Lock()       # the column store (_res_*), see prefetch_columns
@@ -1349,6 +1350,7 @@ class ReducedSimulation(Simulation):
         return 1.0
 
 
+PREFETCH_MOVE = 0.25    # ColumnPrefetcher: a pass when the centre moved this many mean edges
 PREFETCH_NICE = 19      # the prefetch thread's nice value: a contended core goes to the stepping thread
 
 
@@ -1387,42 +1389,48 @@ class ColumnPrefetcher:
         self.nice = int(nice)
         self.radius = sim.prefetch_radius if radius is None else float(radius)
         self.error: BaseException | None = None
-        self._c = None                         # (centre, velocity)
-        self._last = None                      # (time, centre) of the last update
+        self._c = None                         # (time, centre) of the latest update
+        self._idle_since_none = True
         self._wake = threading.Event()
         self._stop = threading.Event()
-        sim.save_while_stepping = False        # this thread writes the cache (a 10-100 MB write)
+        sim.save_while_stepping = False        # the cache is written at stop() (a 10-100 MB write)
         self._thread = threading.Thread(target=self._run, name="residual-prefetch", daemon=True)
         self._thread.start()
 
     def update(self, center) -> None:
-        """The probe's centre (m, the body's frame), or None (nothing to prefetch)."""
-        if center is None:
-            self._c = self._last = None
-            return
-        c = np.array(center, dtype=np.float64).reshape(3)
-        now = time.monotonic()
-        v = np.zeros(3) if self._c is None else self._c[1]
-        if self._last is None or now - self._last[0] > 1e-4:
-            if self._last is not None:
-                v = 0.8 * v + 0.2 * (c - self._last[1]) / (now - self._last[0])    # smoothed over ~5 updates
-            self._last = (now, c)
-        self._c = (c, v)
-        self._wake.set()
+        """The probe's centre (m, the body's frame), or None (nothing to prefetch). Cheap enough to
+        call at every pose (a tuple stored; no lock, no wake-up): the thread samples it every
+        ``idle_s`` and works only when the centre has moved by more than :data:`PREFETCH_MOVE`
+        of the mean edge since its last pass, or when columns are still missing."""
+        self._c = None if center is None else (time.monotonic(), tuple(float(x) for x in center))
+        if self._idle_since_none:
+            self._idle_since_none = False
+            self._wake.set()                   # a new approach: start at once
 
     def _run(self):
         try:
             set_thread_nice(self.nice)
+            last = None                        # (time, centre) of the previous sample
+            v = np.zeros(3)
+            done_at = None                     # the centre of the last pass that left nothing missing
+            tol = PREFETCH_MOVE * float(self.sim._prm[kn.P_LREST])
             while not self._stop.is_set():
-                cv = self._c
+                sample = self._c
                 left = 0
-                if cv is not None:
-                    c, v = cv
-                    left = self.sim.prefetch_columns(c, self.radius, self.budget_s, self.batch)
-                    if left == 0 and np.any(v != 0.0):
-                        left = self.sim.prefetch_columns(c + v * self.lead_s, self.radius, self.budget_s, self.batch)
-                if time.monotonic() - self.sim._res_saved_at > RESIDUAL_SAVE_EVERY_S:
-                    self.sim.save_residual_cache()
+                if sample is None:
+                    last, done_at = None, None
+                    v[:] = 0.0
+                    self._idle_since_none = True
+                else:
+                    t, c = sample[0], np.array(sample[1])
+                    if last is not None and t - last[0] > 1e-4:
+                        v = 0.8 * v + 0.2 * (c - last[1]) / (t - last[0])       # smoothed over ~5 samples
+                    last = (t, c)
+                    if done_at is None or np.linalg.norm(c - done_at) > tol:
+                        left = self.sim.prefetch_columns(c, self.radius, self.budget_s, self.batch)
+                        if left == 0 and np.any(v != 0.0):
+                            left = self.sim.prefetch_columns(c + v * self.lead_s, self.radius, self.budget_s, self.batch)
+                        done_at = c if left == 0 else None
                 if left == 0:
                     self._wake.wait(self.idle_s)
                     self._wake.clear()
