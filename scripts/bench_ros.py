@@ -8,7 +8,14 @@ A. sim_node with each of ``--scenes`` (default: the level-4 Navier sphere, 5120 
    while a probe presses the sphere at 1 kHz: achieved physics rate and tick-period jitter, from
    sim_node's own /diagnostics (period = time between tick starts, measured in the loop thread),
    and the inter-arrival times of /probe/wrench at a subscriber in this process. One row per
-   ``spin_window_us`` setting (the yield-wait before each deadline: CPU traded for jitter).
+   ``spin_window_us`` setting (the yield-wait before each deadline: CPU traded for jitter), and
+   per ``--mesh-publishers`` value (sim_node's ``mesh_publisher``: ``thread,process`` compares the
+   mesh published from a thread of sim_node with one published from its child process, side by
+   side). ``--mesh-sink`` adds a viewer's stand-in, a process subscribing /deformable/mesh (a
+   publish with a subscriber costs more than one without); ``--busy N`` runs every row again
+   beside N CPU-bound processes (a busy machine); ``--sim-param k:=v`` passes more sim_node
+   parameters (e.g. ``column_prefetch:=false``). The level-6 ``sphere_l6_modal`` rows need its
+   modes in the cache (the first start computes them, ~15-25 s).
 B. End-to-end latency from an /operator/pose message to the /operator/force_feedback message it
    causes: this process publishes /operator/pose at 1 kHz through sim_node + probe_node for
    ``--seconds``, alternating every 10 ms between a pose 3 mm clear of the sphere's top and one
