@@ -4,7 +4,9 @@
 # and a static correction at the probe so the contact force stays the full model's (core/reduced.py;
 # README, "Reduced models"). The modes are computed once (16–25 s here; 100 modes: 50 s of CPU) and cached on disk
 # ($DEFORM_SIM_CACHE or ~/.cache/deform_sim_ros); the residual columns for each vertex the probe
-# reaches are computed on first touch and cached too.
+# reaches are computed ahead of its touch by sim_node's prefetch thread (column_prefetch), or on
+# first touch, and cached too. In sim_node the mesh (81 920 triangles) is published from a child
+# process (mesh_publisher: auto), since a publish of its 9.8 MB marker holds the GIL for ~5-12 ms.
 # Frame: world (REP 103), z up; the sphere is centred at the origin.
 name: sphere_l6_modal
 body: {shape: icosphere, level: 6, radius: 0.1, center: [0.0, 0.0, 0.0]}
