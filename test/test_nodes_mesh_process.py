@@ -11,7 +11,7 @@ import pytest
 
 pytest.importorskip("rclpy")
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
-from geometry_msgs.msg import PoseStamped  # noqa: E402
+from geometry_msgs.msg import PoseStamped, WrenchStamped  # noqa: E402
 from visualization_msgs.msg import Marker  # noqa: E402
 
 from conftest import group_alive, wait_until  # noqa: E402
@@ -85,3 +85,57 @@ def test_the_mesh_process_ends_when_sim_node_is_killed(launch, graph):
     os.kill(p.pid, signal.SIGKILL)                                  # sim_node only, not its group
     p.proc.wait(timeout=10)
     wait_until(lambda: not group_alive(p.pid), 10, what="the mesh process to notice and exit")
+
+
+def _children(pid):
+    """Child pids of every thread of ``pid`` (a process started from a thread is that thread's child)."""
+    out = []
+    try:
+        tids = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return out
+    for tid in tids:
+        try:
+            out += [int(c) for c in open(f"/proc/{pid}/task/{tid}/children").read().split()]
+        except OSError:
+            pass
+    return out
+
+
+def _mesh_child(pid):
+    for c in _children(pid):
+        try:
+            if "spawn_main" in open(f"/proc/{c}/cmdline").read().replace("\0", " ") and \
+                    "resource_tracker" not in open(f"/proc/{c}/cmdline").read():
+                return c
+        except OSError:
+            pass
+    return None
+
+
+def test_a_killed_mesh_process_is_replaced_and_a_stopped_one_does_not_hang_shutdown(launch, graph):
+    p = launch("sim_node", params={"scene": "sphere", "mesh_rate_hz": 10.0, "mesh_publisher": "process"})
+    meshes = graph.collect("/deformable/mesh", Marker)
+    wrench = graph.collect("/probe/wrench", WrenchStamped, raw=True)
+    p.wait_for_log("ready", 120)
+    wait_until(lambda: len(meshes) >= 2, 60, what="meshes")
+    child = _mesh_child(p.pid)
+    assert child is not None, _children(p.pid)
+    os.kill(child, signal.SIGKILL)                                  # the mesh process dies
+    p.wait_for_log("starting another", 20)
+    n0 = len(meshes)
+    wait_until(lambda: len(meshes) >= n0 + 3, 60, what="meshes from the new mesh process")
+    assert p.proc.poll() is None                                     # sim_node went on
+    n_w = len(wrench)
+    time.sleep(1.0)
+    assert len(wrench) > n_w + 200                                   # ... and so did its physics (1 kHz)
+    child = _mesh_child(p.pid)
+    assert child is not None
+    os.kill(child, signal.SIGSTOP)                                   # a frozen mesh process
+    time.sleep(1.0)
+    n_w = len(wrench)
+    time.sleep(1.0)
+    assert len(wrench) > n_w + 200                                   # the physics does not wait for it
+    os.kill(p.pid, signal.SIGINT)
+    assert p.proc.wait(timeout=30) == 0, p.text()[-3000:]
+    wait_until(lambda: not group_alive(p.pid), 10, what="the stopped mesh process to be ended")

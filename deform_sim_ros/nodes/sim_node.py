@@ -237,10 +237,9 @@ class SimNode(Node):
             "process" if n_tri >= MESH_PROCESS_MIN_TRIANGLES else "thread")
         self._mesh_proc = None
         if self.mesh_mode == "process":
-            topic = self.resolve_topic_name("deformable/mesh")
-            self._mesh_proc = MeshProcess(self.sim.faces, self.sim.rest_positions, p.world_frame, topic,
-                                          f"{self.get_name()}_mesh", self.get_namespace(),
-                                          p.mesh_color_full_scale_m)
+            self._mesh_topic = self.resolve_topic_name("deformable/mesh")
+            self._mesh_proc = self._start_mesh_process(p.mesh_color_full_scale_m)
+            self._mesh_restarts = 0
             self.pub_mesh = None
         else:
             self.pub_mesh = self.create_publisher(Marker, "deformable/mesh", qos.MESH)
@@ -504,8 +503,7 @@ class SimNode(Node):
                 self.n_mesh += 1
             mp_.timings.clear()
             if not mp_.alive() and not self._closing:
-                self.get_logger().error("the mesh process has exited; /deformable/mesh stopped",
-                                        throttle_duration_sec=10.0)
+                self._restart_mesh_process(mp_)
             return
         buf = self._mesh_encoder.encode(pos, self._frame_stamp)
         t2 = time.perf_counter()
@@ -513,6 +511,24 @@ class SimNode(Node):
         self.mesh_encode.append(t2 - t1)
         self.mesh_publish.append(time.perf_counter() - t2)
         self.n_mesh += 1
+
+    def _start_mesh_process(self, full_scale_m: float) -> MeshProcess:
+        return MeshProcess(self.sim.faces, self.sim.rest_positions, self.p.world_frame, self._mesh_topic,
+                           f"{self.get_name()}_mesh", self.get_namespace(), full_scale_m)
+
+    def _restart_mesh_process(self, dead: MeshProcess):
+        """The mesh process died (killed, out of memory): start another, in this (mesh) thread —
+        the physics goes on meanwhile; /deformable/mesh resumes without a restart of sim_node."""
+        code = dead._proc.exitcode
+        dead.close(0.1)
+        self._mesh_restarts += 1
+        self.get_logger().error(f"the mesh process exited (code {code}); starting another "
+                                f"(restart {self._mesh_restarts})")
+        new = self._start_mesh_process(self._mesh_encoder.full_scale_m)
+        if not new.wait_ready():
+            self.get_logger().error(f"the new mesh process did not start ({new.error or 'no answer'})")
+        new.dropped += dead.dropped
+        self._mesh_proc = new
 
     # ------------------------------------------------------------- diagnostics (1 Hz thread)
     def _diagnostics_tick(self):
@@ -587,6 +603,7 @@ class SimNode(Node):
             "mesh_reconstruct_p50_ms": f"{self.mesh_reconstruct.percentile(50) * 1e3:.3f}",
             "mesh_publisher": self.mesh_mode,
             "mesh_frames_dropped": 0 if self._mesh_proc is None else self._mesh_proc.dropped,
+            "mesh_process_restarts": 0 if self._mesh_proc is None else self._mesh_restarts,
             "triangles": len(self.sim.faces), "realtime": lp.realtime,
         }
         sim = self.sim

@@ -25,6 +25,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import signal
+import threading
 import time
 
 import numpy as np
@@ -113,15 +114,23 @@ class MeshProcess:
         return True
 
     def close(self, timeout: float = 2.0) -> None:
-        try:
-            self._conn.send(("stop",))
-        except (BrokenPipeError, OSError):
-            pass
+        """Ask the child to stop, wait ``timeout`` s, then kill it. The request is sent from a
+        helper thread: a stopped child (SIGSTOP) with a full pipe would block a send, and a node
+        shutting down must not hang on its mesh."""
+        def ask():
+            try:
+                self._conn.send(("stop",))
+            except (BrokenPipeError, OSError, ValueError):
+                pass
+        t = threading.Thread(target=ask, name="mesh_stop", daemon=True)
+        t.start()
+        t.join(min(timeout, 0.5))
         self._proc.join(timeout)
         if self._proc.is_alive():
-            self._proc.terminate()
+            self._proc.kill()                 # SIGKILL also ends a stopped process
             self._proc.join(1.0)
-        self._conn.close()
+        if not t.is_alive():
+            self._conn.close()
 
 
 def child_main(conn, faces, rest, frame_id, topic, node_name, namespace, full_scale_m, parent_pid):
