@@ -290,24 +290,37 @@ def mesh_sink_main():
     from visualization_msgs.msg import Marker
 
     from deform_sim_ros.ros import qos
-    from deform_sim_ros.ros.executor import make_executor, spin
 
     rclpy.init()
     node = rclpy.create_node("bench_mesh_sink")
     got = []
     node.create_subscription(Marker, "/deformable/mesh", lambda b: got.append((time.monotonic(), len(b))),
                              qos.MESH, raw=True)
+
+    def report():
+        if len(got) > 1:
+            print(f"mesh sink: {len(got)} frames, {got[-1][1]} bytes each, "
+                  f"{(len(got) - 1) / (got[-1][0] - got[0][0]):.2f} Hz", flush=True)
+    _spin_bare(node, "mesh sink ready", report)
+
+
+def _spin_bare(node, ready: str, on_exit=None):
+    """Spin ``node`` on the events executor until SIGINT, saying ``ready`` first; ``on_exit()``
+    before rclpy shuts down."""
+    import rclpy
+
+    from deform_sim_ros.ros.executor import make_executor, spin
+
     ex = make_executor("events")
     ex.add_node(node)
-    print("mesh sink ready", flush=True)
+    print(ready, flush=True)
     try:
         spin(ex)
     except KeyboardInterrupt:
         pass
     finally:
-        if len(got) > 1:
-            print(f"mesh sink: {len(got)} frames, {got[-1][1]} bytes each, "
-                  f"{(len(got) - 1) / (got[-1][0] - got[0][0]):.2f} Hz", flush=True)
+        if on_exit is not None:
+            on_exit()
         rclpy.try_shutdown()
 
 
@@ -318,7 +331,6 @@ def echo_node_main():
     from geometry_msgs.msg import PoseStamped, WrenchStamped
 
     from deform_sim_ros.ros import cdr, qos
-    from deform_sim_ros.ros.executor import make_executor, spin
 
     rclpy.init()
     node = rclpy.create_node("bench_echo")
@@ -333,15 +345,7 @@ def echo_node_main():
         from std_msgs.msg import Float64MultiArray
         node.create_subscription(Float64MultiArray, "/probe/local_model", lambda b: None, qos.HAPTIC_SUB, raw=True)
         node.create_subscription(WrenchStamped, "/probe/wrench", lambda b: None, qos.HAPTIC_SUB, raw=True)
-    ex = make_executor("events")
-    ex.add_node(node)
-    print("echo ready", flush=True)
-    try:
-        spin(ex)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        rclpy.try_shutdown()
+    _spin_bare(node, "echo ready")
 
 
 class TransportTap:

@@ -54,13 +54,7 @@ def pareto_plot(rows: list[dict], path: Path, title: str = "") -> Path:
         ax.set_ylabel("relative RMS error", fontsize=7)
     h, l = axes.flat[0].get_legend_handles_labels()
     fig.legend(h, l, loc="lower center", ncol=5, fontsize=7, frameon=False)
-    fig.suptitle(title or "error vs cost (labels: dt in ms)", fontsize=9)
-    fig.tight_layout(rect=(0, 0.04, 1, 0.97))
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path, title or "error vs cost (labels: dt in ms)", (0, 0.04, 1, 0.97))
 
 
 def stability_plot(rows: list[dict], path: Path) -> Path:
@@ -214,8 +208,13 @@ def _legend_and_save(plt, fig, axes, path, title: str, ncol: int) -> Path:
                 h.append(a)
                 l.append(b)
     fig.legend(h, l, loc="lower center", ncol=ncol, fontsize=7, frameon=False)
+    return _save(plt, fig, path, title, (0, 0.05, 1, 0.96))
+
+
+def _save(plt, fig, path, title: str, rect) -> Path:
+    """The title, the layout within ``rect``, and the PNG at ``path`` (its folder made)."""
     fig.suptitle(title, fontsize=9)
-    fig.tight_layout(rect=(0, 0.05, 1, 0.96))
+    fig.tight_layout(rect=rect)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=90)
@@ -251,10 +250,5 @@ def reduced_pareto_plot(rows: list[dict], path: Path) -> Path:
         ax.grid(True, which="major", alpha=0.3)
     axes[0, 0].axhline(0.03, color="k", lw=0.6, alpha=0.5)
     axes[0, 0].legend(fontsize=6, frameon=False)
-    fig.suptitle("reduced (modal + static correction) vs full model, sphere, press + stroke", fontsize=9)
-    fig.tight_layout(rect=(0, 0, 1, 0.95))
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path, "reduced (modal + static correction) vs full model, sphere, press + stroke",
+                 (0, 0, 1, 0.95))

@@ -46,7 +46,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .kernels import (FAST, F_DAMP, F_MODEL, MODEL_NAVIER, MODEL_SPRINGS, P_C, P_DMAX, P_FOUT, P_LM, P_MU, S_OK, apply_colliders,
+from .kernels import (FAST, F_DAMP, F_MODEL, MODEL_SPRINGS, P_C, P_DMAX, P_FOUT, S_OK, apply_colliders,
                       check_state, contact_pass, elastic_forces, point_forces, total_forces)
 
 # stats[] entries
@@ -106,14 +106,10 @@ def spring_system(x, v, f, sp_idx, sp_par, h, sysm, kv):
         kv[j, 2] -= wz
 
 
-@njit(cache=True, nogil=True, fastmath=FAST)
-def spring_matvec(p, y, sp_idx, sysm, md, inv_mass):
-    """y ← A p for the mass-spring system of :func:`spring_system` (pinned rows 0)."""
-    n = p.shape[0]
-    for i in range(n):
-        y[i, 0] = md[i] * p[i, 0]
-        y[i, 1] = md[i] * p[i, 1]
-        y[i, 2] = md[i] * p[i, 2]
+@njit(cache=True, nogil=True, fastmath=FAST, inline="always")
+def springs_add(p, y, sp_idx, sysm):
+    """y += Σ_s (e_i − e_j) S_s (p_i − p_j), S_s = g gᵀ + b I from ``sysm[s]`` = (g, b): the
+    springs' part of A p (inlined into its two callers, one of them CG's inner loop)."""
     for s in range(sp_idx.shape[0]):
         i, j = sp_idx[s, 0], sp_idx[s, 1]
         ux = p[i, 0] - p[j, 0]
@@ -130,6 +126,17 @@ def spring_matvec(p, y, sp_idx, sysm, md, inv_mass):
         y[j, 0] -= wx
         y[j, 1] -= wy
         y[j, 2] -= wz
+
+
+@njit(cache=True, nogil=True, fastmath=FAST)
+def spring_matvec(p, y, sp_idx, sysm, md, inv_mass):
+    """y ← A p for the mass-spring system of :func:`spring_system` (pinned rows 0)."""
+    n = p.shape[0]
+    for i in range(n):
+        y[i, 0] = md[i] * p[i, 0]
+        y[i, 1] = md[i] * p[i, 1]
+        y[i, 2] = md[i] * p[i, 2]
+    springs_add(p, y, sp_idx, sysm)
     for i in range(n):
         if inv_mass[i] == 0.0:
             y[i, 0] = 0.0
@@ -137,37 +144,12 @@ def spring_matvec(p, y, sp_idx, sysm, md, inv_mass):
             y[i, 2] = 0.0
 
 
-@njit(cache=True, nogil=True, fastmath=FAST)
-def navier_apply(p, y, nv_e, nv_p, mu, lm):
-    """y += K p for the Navier stencil: :func:`.kernels.navier_forces` with δ = p_j − p_i (its
-    force is linear in d = x − X, so K p is the force at d = p; no rest positions read)."""
-    for e in range(nv_e.shape[0]):
-        i, j = nv_e[e, 0], nv_e[e, 1]
-        ddx = p[j, 0] - p[i, 0]
-        ddy = p[j, 1] - p[i, 1]
-        ddz = p[j, 2] - p[i, 2]
-        ux, uy, uz = nv_p[e, 0], nv_p[e, 1], nv_p[e, 2]
-        proj = lm * (ddx * ux + ddy * uy + ddz * uz)
-        gx = mu * ddx + proj * ux
-        gy = mu * ddy + proj * uy
-        gz = mu * ddz + proj * uz
-        wi, wj = nv_p[e, 3], nv_p[e, 4]
-        y[i, 0] += wi * gx
-        y[i, 1] += wi * gy
-        y[i, 2] += wi * gz
-        y[j, 0] -= wj * gx
-        y[j, 1] -= wj * gy
-        y[j, 2] -= wj * gz
-
-
 @njit(cache=True, nogil=True)
 def stiffness_apply(p, y, zero, m_idx, m_par, prm, flg):
-    """y += K p for a linear model: the Navier stencil directly, others through their force
-    kernel at positions p over rest positions ``zero``."""
-    if flg[F_MODEL] == MODEL_NAVIER:
-        navier_apply(p, y, m_idx, m_par, prm[P_MU], prm[P_LM])
-    else:
-        elastic_forces(p, y, zero, m_idx, m_par, prm, flg)
+    """y += K p for a linear model: its own force kernel (:func:`.kernels.elastic_forces`) at
+    positions p over rest positions ``zero`` — the force is linear in d = x − X, so that is K p,
+    and p − 0 is p exactly."""
+    elastic_forces(p, y, zero, m_idx, m_par, prm, flg)
 
 
 @njit(cache=True, nogil=True, fastmath=FAST)
@@ -302,22 +284,7 @@ def pcg_springs(dv, b, ws, sp_idx, sysm, md, inv_mass, md3, w3, mask3, rtol, max
             pk = r[k] * w3[k] + beta * p[k]
             p[k] = pk
             qf[k] = md3[k] * pk
-        for s in range(sp_idx.shape[0]):            # q += the springs' part of A p
-            i, j = sp_idx[s, 0], sp_idx[s, 1]
-            ux = pp[i, 0] - pp[j, 0]
-            uy = pp[i, 1] - pp[j, 1]
-            uz = pp[i, 2] - pp[j, 2]
-            gx, gy, gz, bs = sysm[s, 0], sysm[s, 1], sysm[s, 2], sysm[s, 3]
-            c = gx * ux + gy * uy + gz * uz
-            wx = c * gx + bs * ux
-            wy = c * gy + bs * uy
-            wz = c * gz + bs * uz
-            q[i, 0] += wx
-            q[i, 1] += wy
-            q[i, 2] += wz
-            q[j, 0] -= wx
-            q[j, 1] -= wy
-            q[j, 2] -= wz
+        springs_add(pp, q, sp_idx, sysm)            # q += the springs' part of A p
         pq = 0.0
         for k in range(n3):                         # p is 0 on pinned DOF
             pq += p[k] * qf[k]
