@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The main job: bootstrap .venv if needed, then run a whole teleoperation session with no device
-# (sim_node + probe_node + scripted operator_demo + recorder on a loopback-only DDS graph), print
-# its summary, and redraw the paper's figures headlessly.
+# (sim_node + probe_node + the closed-loop virtual_device + recorder on a loopback-only DDS graph),
+# print its summary, re-simulate its bag, and redraw the paper's figures headlessly.
 #   bash scripts/demo.sh                 # the recommended FEM sphere (sphere_fem), 10 s
 #   bash scripts/demo.sh --scene sphere  # the paper's Navier sphere; --scene flag: the flag
 #                                        # (any demo_session option passes through)
@@ -20,5 +20,9 @@ echo "[demo] paper figures -> $out/figures"
 .venv/bin/deform-sim run sphere_fig3 --seconds 0.02 --png "$out/figures" --out "$out/figures/sphere_fig3.npz"
 .venv/bin/deform-sim run flag --seconds 4 --png "$out/figures"
 .venv/bin/deform-sim run flag_wind --seconds 4 --png "$out/figures"
-.venv/bin/deform-sim bag info "$out/session"
+if [ -f "$out/session/metadata.yaml" ]; then
+  .venv/bin/deform-sim bag info "$out/session"
+  echo "[demo] re-simulating the recorded session"
+  .venv/bin/deform-sim bag resim "$out/session"
+fi
 echo "[demo] done: $out"
