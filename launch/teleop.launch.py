@@ -15,7 +15,8 @@ Arguments (``ros2 launch deform_sim_ros teleop.launch.py --show-args``):
                    config/<node>.yaml (default: none)
 - ``use_sim_time`` true: every node runs on /clock, which sim_node then publishes (its simulated
                    time, from 0) (default false)
-- ``operator``     virtual_device (closed loop, default) or operator_demo (open loop)
+- ``operator``     virtual_device (closed loop, default), operator_demo (open loop), or none (a real
+                   device's driver, started on its own, publishes operator/pose)
 - ``motion``       the operator's script: auto, press, stroke, push_flag, hold (default auto)
 - ``bag``          the recorder's output directory (default: bags/session_<UTC time>)
 
@@ -32,7 +33,7 @@ from launch_ros.actions import Node
 from launch_ros.substitutions import FindPackageShare
 
 PACKAGE = "deform_sim_ros"
-OPERATORS = ("virtual_device", "operator_demo")
+OPERATORS = ("virtual_device", "operator_demo", "none")
 
 
 def generate_launch_description():
@@ -71,7 +72,8 @@ def generate_launch_description():
         DeclareLaunchArgument("use_sim_time", default_value="false", choices=["true", "false"],
                               description="every node on /clock, published by sim_node (simulated time)"),
         DeclareLaunchArgument("operator", default_value="virtual_device", choices=list(OPERATORS),
-                              description="virtual_device (closed loop) or operator_demo (open loop)"),
+                              description="virtual_device (closed loop), operator_demo (open loop), or none "
+                                          "(a real device's driver publishes operator/pose)"),
         DeclareLaunchArgument("motion", default_value="auto",
                               description="operator motion: auto, press, stroke, push_flag, hold"),
         DeclareLaunchArgument("bag", default_value="",
