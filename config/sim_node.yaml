@@ -14,6 +14,7 @@
     realtime_priority: 0             # SCHED_FIFO priority of the physics thread (0: off; needs CAP_SYS_NICE)
     executor: events                 # events | single
     max_stamp_lag_ms: 4.0            # ms; stamps further behind ROS time re-anchor (honest time)
+    keyframe_period_s: 1.0           # s between deformable/keyframe (whole state: any recording re-simulates from its first)
     publish_local_model: true        # probe/local_model after every tick (probe_node renders it per pose)
     mesh_publisher: auto             # thread | process (a child process encodes/publishes the mesh) | auto (process from 20 000 triangles)
     column_prefetch: true            # reduced models: residual columns around the probe computed ahead of its touch, in a thread of their own

@@ -53,7 +53,8 @@ def cmd_resim(args) -> int:
     from . import resim
 
     try:
-        result = resim.resimulate(args.bag, scene=args.scene, tolerance=args.tolerance)
+        result = resim.resimulate(args.bag, scene=args.scene, tolerance=args.tolerance,
+                                  namespace=args.namespace)
     except BagError as exc:
         return _fail("bag resim", exc)
     except resim.ResimError as exc:
@@ -77,7 +78,11 @@ def add_bag_commands(sub) -> None:
     p = sub.add_parser("resim", help="re-simulate recorded probe poses and compare the wrench")
     p.add_argument("bag", help="bag directory")
     p.add_argument("--scene", default=None,
-                   help="scene name or YAML path (default: the bag's custom_data scene, else sphere)")
+                   help="scene name or YAML path (default: the scene recorded in the bag on "
+                        "deformable/scene, else metadata.yaml's custom_data scene; with neither: refused)")
+    p.add_argument("--namespace", default=None,
+                   help="namespace of the session's topics (default: the one under which the bag has "
+                        "probe/wrench)")
     p.add_argument("--tolerance", type=float, default=1e-9,
                    help="largest allowed wrench difference, N (default 1e-9)")
     p.set_defaults(func=cmd_resim)

@@ -9,7 +9,10 @@ latest received probe pose, publishes `/deformable/probe_applied` when the centr
 (stamped t_k), `/probe/wrench` (stamped t_k, force on the probe, world frame) and
 `/operator/force_feedback` (device frame, saturated at 5 N); `/operator/pose` and `/probe/pose`
 come at 1 kHz, half a step ahead; `/deformable/mesh` (Marker TRIANGLE_LIST) at --mesh-hz and
-`/diagnostics` at 1 Hz. Log times are the stamps plus fixed small latencies, from a fixed epoch,
+`/diagnostics` at 1 Hz; `/deformable/scene` (the scene's YAML text and hash) at the start and a
+`/deformable/keyframe` (the whole state) after step 1 and every ``keyframe_period_s`` (at the
+first step from then on where the core's snapshot is due, as sim_node does: bag/session.py).
+``namespace`` puts every topic but /diagnostics under it. Log times are the stamps plus fixed small latencies, from a fixed epoch,
 so the file is the same on every run with the same core. Serialization uses rclpy's type
 support (rclpy is needed here, not for reading or re-simulating).
 """
@@ -32,6 +35,8 @@ TYPES = {
     "/operator/force_feedback": "geometry_msgs/msg/WrenchStamped",
     "/deformable/mesh": "visualization_msgs/msg/Marker",
     "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
+    "/deformable/scene": "std_msgs/msg/String",
+    "/deformable/keyframe": "std_msgs/msg/Float64MultiArray",
 }
 
 
@@ -53,8 +58,12 @@ def press_profile(t, z_free, depth=0.010, seconds=2.0):
     return z_touch - depth + (depth + 0.005) * smooth((t - c) / (seconds - c))
 
 
-def make_sample_session(out, scene="sphere", seconds=2.0, mesh_hz=5.0, overwrite=False):
+def make_sample_session(out, scene="sphere", seconds=2.0, mesh_hz=5.0, overwrite=False,
+                        keyframe_period_s=1.0, namespace=""):
     """Write the session bag to `out`; returns its metadata."""
+    from ..core import keyframe as kfm
+    from ..core.scene import resolve_scene_path
+    from . import session
     from builtin_interfaces.msg import Time
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
     from geometry_msgs.msg import Point, PoseStamped, WrenchStamped
@@ -113,30 +122,51 @@ def make_sample_session(out, scene="sphere", seconds=2.0, mesh_hz=5.0, overwrite
     w = BagWriter(out, overwrite=overwrite, custom_data={
         "scene": str(scene), "integrator": str(sim.scene.integrator.method), "dt": repr(dt),
         "source": "synthetic session: deform_sim_ros.bag.sample (core Simulation, no ROS graph)"})
+    ns = "/" + namespace.strip("/") if namespace.strip("/") else ""
+
+    def T(topic):
+        return topic if topic == "/diagnostics" else ns + topic
+
+    latched = qos.profile(history="unknown", depth=0, durability="transient_local")
     try:
         for topic, type_name in TYPES.items():
-            w.add_topic(topic, type_name, [qos.profile(history="unknown", depth=0)])
+            w.add_topic(T(topic), type_name, [latched if topic == "/deformable/scene" else
+                                              qos.profile(history="unknown", depth=0)])
+        path = resolve_scene_path(scene)
+        it = sim.scene.integrator
+        doc = session.scene_document(str(scene), path.name, path.read_text(encoding="utf-8"), {
+            "method": it.method, "dt": it.dt, "substeps": it.substeps, "on_unstable": it.on_unstable,
+            "max_substeps": it.max_substeps, "energy_guard": it.energy_guard, "substeps_at_start": sim.substeps},
+            {"name": ns + "/sim_node", "physics_rate_hz": 1.0 / dt, "steps_per_tick": 1, "probe_radius_m": 0.0,
+             "world_frame": "world", "keyframe_period_s": keyframe_period_s, "t0_ns": t0})
+        w.write(T("/deformable/scene"), session.encode_string(doc), t0)
+        kf_next, kf_every = 1, max(1, int(round(keyframe_period_s / dt)))
         applied = None
         for k in range(1, steps + 1):
             tk = t0 + k * dt_ns
             sent = tk - dt_ns // 2  # operator sample half a step before the step
             centre = np.array([0.0, 0.0, press_profile(k * dt - 0.5 * dt, z_free, seconds=seconds)])
-            w.write("/operator/pose", pose(sent, "device", centre - DEVICE_OFFSET), sent + 100_000)
-            w.write("/probe/pose", pose(sent, "world", centre), sent + 200_000)
+            w.write(T("/operator/pose"), pose(sent, "device", centre - DEVICE_OFFSET), sent + 100_000)
+            w.write(T("/probe/pose"), pose(sent, "world", centre), sent + 200_000)
             if applied is None or not np.array_equal(applied, centre):
                 applied = centre
-                w.write("/deformable/probe_applied", pose(tk, "world", centre), tk + 50_000)
+                w.write(T("/deformable/probe_applied"), pose(tk, "world", centre), tk + 50_000)
             sim.set_probe(centre)
             sim.step(1)
             force = sim.probe_force
-            w.write("/probe/wrench", wrench(tk, "world", force), tk + 100_000)
+            w.write(T("/probe/wrench"), wrench(tk, "world", force), tk + 100_000)
+            if k == 1 or (k >= kf_next and kfm.due(sim)):
+                kf_next = k + kf_every
+                node = (k, tk // 1_000_000_000, tk % 1_000_000_000, 0, 1,
+                        session.EVENT_START if k == 1 else session.EVENT_PERIODIC)
+                w.write(T("/deformable/keyframe"), session.encode_keyframe(node, kfm.take(sim)), tk + 150_000)
             fb = -force
             norm = float(np.linalg.norm(fb))
             if norm > FEEDBACK_LIMIT_N:
                 fb = fb * (FEEDBACK_LIMIT_N / norm)
-            w.write("/operator/force_feedback", wrench(tk, "device", fb), tk + 300_000)
+            w.write(T("/operator/force_feedback"), wrench(tk, "device", fb), tk + 300_000)
             if k % mesh_every == 0 or k == 1:
-                w.write("/deformable/mesh", mesh(tk), tk + 500_000)
+                w.write(T("/deformable/mesh"), mesh(tk), tk + 500_000)
             if k % diag_every == 0:
                 w.write("/diagnostics", diagnostics(tk, k), tk + 600_000)
     finally:
@@ -151,10 +181,13 @@ def main(argv=None) -> int:
     ap.add_argument("--scene", default="sphere")
     ap.add_argument("--seconds", type=float, default=2.0, help="session length, s")
     ap.add_argument("--mesh-hz", type=float, default=5.0, help="mesh messages per second")
+    ap.add_argument("--keyframe-period", type=float, default=1.0, help="s between keyframes")
+    ap.add_argument("--namespace", default="", help="namespace of the topics (default none)")
     ap.add_argument("--overwrite", action="store_true")
     a = ap.parse_args(argv)
     md = make_sample_session(a.out, scene=a.scene, seconds=a.seconds, mesh_hz=a.mesh_hz,
-                             overwrite=a.overwrite)
+                             overwrite=a.overwrite, keyframe_period_s=a.keyframe_period,
+                             namespace=a.namespace)
     print(f"{a.out}: {md.message_count} messages, {md.duration_ns / 1e9:.3f} s, "
           f"{md.bag_size / 2**20:.2f} MiB")
     return 0

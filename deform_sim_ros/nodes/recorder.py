@@ -53,7 +53,8 @@ from ..bag import qos as bag_qos
 from ..ros import shutdown
 
 DEFAULT_TOPICS = ["operator/pose", "probe/pose", "probe/wrench", "operator/force_feedback",
-                  "deformable/mesh", "/diagnostics", "deformable/probe_applied", "deformable/time_anchor"]      # relative: resolved in the node's namespace
+                  "deformable/mesh", "/diagnostics", "deformable/probe_applied", "deformable/time_anchor",
+                  "deformable/scene", "deformable/keyframe"]      # relative: resolved in the node's namespace
 DRAIN_ROUNDS = 4  # a poll takes at most DRAIN_ROUNDS * queue_depth messages per topic
 EXCLUDED_WITH_ALL = {"/rosout", "/parameter_events"}
 EXIT_BAD_PARAMETER = 2

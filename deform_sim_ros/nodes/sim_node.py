@@ -38,6 +38,16 @@ applied at the next physics step. Publishes
   hands them to a child process that does (``process``, node ``<name>_mesh``,
   deform_sim_ros.ros.mesh_process: a publish holds the lock for milliseconds on a large mesh).
   ``auto`` (the default) picks the process from 20 000 triangles.
+- ``deformable/scene`` (std_msgs/String, reliable, transient local, depth 1) once at start: the
+  scene file's YAML text, its SHA-256, the integrator settings and the node settings re-simulation
+  needs (deform_sim_ros/bag/session.py); a recorder started at any time receives it.
+- ``deformable/keyframe`` (std_msgs/Float64MultiArray, reliable, volatile) at the first tick, after
+  a reset, and every ``keyframe_period_s``: the whole simulation state after that tick (positions,
+  velocities, the proxy's state, the step count: core/keyframe.py) with step s and its stamp, so
+  that a recording started at any time re-simulates bit for bit from its first keyframe. The
+  physics thread only copies the state (at the first tick from the period on where the core's
+  snapshot is due, within 16 steps: the keyframe then needs no second, "last good" state); a
+  thread of its own encodes and publishes it.
 - ``/diagnostics`` at ``diagnostics_rate_hz``: achieved physics rate, step time p50/p99, tick
   period p50/p99/max, energy, stability margin, divergences (level ERROR), mesh rate.
 - ``/clock`` (rosgraph_msgs/Clock, the simulated time t_s) every tick when ``publish_clock``.
@@ -67,6 +77,7 @@ the node (replaced by zero, counted) and |force| is clamped to ``max_wrench_n``.
 from __future__ import annotations
 
 import math
+import queue
 import sys
 import threading
 import time
@@ -76,7 +87,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker
 
@@ -126,6 +137,9 @@ SPEC = [
     P.Param("column_prefetch", True, "reduced models: compute the residual columns around the probe in a "
             "thread of their own, ahead of its touch, so that the physics thread rarely solves one",
             read_only="the prefetch thread is set up at start-up"),
+    P.Param("keyframe_period_s", 1.0, "period of deformable/keyframe (the whole simulation state, from which a "
+            "recording started at any time re-simulates exactly)", "s", low=0.01, high=3600.0,
+            read_only="announced on deformable/scene at start-up"),
     P.Param("publish_local_model", True, "publish probe/local_model (the contact's local model, for "
             "probe_node to render the force at the device's rate) after every tick",
             read_only="subscribers are matched at start-up"),
@@ -247,6 +261,14 @@ class SimNode(Node):
         self.pub_clock = self.create_publisher(Clock, "/clock", qos.CLOCK) if p.publish_clock else None
         self.pub_anchor = self.create_publisher(Float64MultiArray, "deformable/time_anchor", qos.APPLIED)
         self._anchor_enc = cdr.Float64ArrayEncoder(",".join(TIME_ANCHOR_FIELDS), len(TIME_ANCHOR_FIELDS))
+        self.pub_scene = self.create_publisher(String, "deformable/scene", qos.SCENE)
+        self.pub_keyframe = self.create_publisher(Float64MultiArray, "deformable/keyframe", qos.KEYFRAME)
+        self._kf_queue = queue.Queue(maxsize=4)         # (node fields, core keyframe) for the keyframe thread
+        self._kf_thread = None
+        self._kf_next = None                            # step index from which the next keyframe is due
+        self._kf_period_steps = max(1, round(p.keyframe_period_s / self.sim.dt))
+        self._kf_event = 1                              # 1: first tick, 2: after a reset, 0: periodic
+        self.n_keyframes = 0
         self.pub_local = None
         if p.publish_local_model and self.sim.has_contact:
             self.pub_local = self.create_publisher(Float64MultiArray, "probe/local_model", qos.HAPTIC_PUB)
@@ -303,6 +325,9 @@ class SimNode(Node):
         if self._mesh is not None:
             self._mesh.start()
         self._diag.start()
+        self._publish_scene()
+        self._kf_thread = threading.Thread(target=self._keyframe_loop, name="keyframe", daemon=True)
+        self._kf_thread.start()
         if self._prefetch_on:
             from ..core.reduced import ColumnPrefetcher
             self._prefetcher = ColumnPrefetcher(self.sim)
@@ -322,10 +347,72 @@ class SimNode(Node):
         self._state_ready.set()
         for loop in loops:
             loop.join(2.0)
+        if self._kf_thread is not None:
+            try:
+                self._kf_queue.put_nowait(None)
+            except queue.Full:
+                pass
+            self._kf_thread.join(2.0)
         if self._mesh_proc is not None:
             self._mesh_proc.close()
         if self._prefetcher is not None:
             self._prefetcher.stop(2.0)
+
+    def _publish_scene(self):
+        """deformable/scene: the scene's YAML text and hash, integrator and node settings."""
+        from ..bag.session import scene_document
+        from ..core.scene import resolve_scene_path
+        try:
+            path = resolve_scene_path(self.p.scene)
+            text = path.read_text(encoding="utf-8")
+        except Exception as e:  # noqa: BLE001 - the scene loaded, so this does not happen
+            self.get_logger().error(f"deformable/scene: cannot read the scene file: {e}")
+            return
+        it = self.sim.scene.integrator
+        integrator = {"method": it.method, "dt": it.dt, "substeps": it.substeps, "on_unstable": it.on_unstable,
+                      "max_substeps": it.max_substeps, "energy_guard": it.energy_guard,
+                      "substeps_at_start": self.sim.substeps}
+        node = {"name": self.get_fully_qualified_name(), "physics_rate_hz": self.p.physics_rate_hz,
+                "steps_per_tick": self.n_sub, "probe_radius_m": self.p.probe_radius_m,
+                "world_frame": self.p.world_frame, "keyframe_period_s": self.p.keyframe_period_s,
+                "t0_ns": self.t0_ns}
+        from ..core.scene import CONFIG_DIR
+        shipped = path.resolve().parent == CONFIG_DIR.resolve() or path.parent.name == "config"
+        where = f"config/{path.name}" if shipped else str(path)     # no machine path for a shipped scene
+        msg = String(data=scene_document(self.p.scene, where, text, integrator, node))
+        self.pub_scene.publish(msg)
+
+    def _keyframe_tick(self):
+        """In the physics thread, after a tick's step: copy the state when a keyframe is due (the
+        first tick, after a reset, then from every keyframe_period_s on at the first tick where
+        the core's snapshot is due)."""
+        from ..core import keyframe
+        s = self.step_index
+        if self._kf_event == 0 and (s < self._kf_next or not keyframe.due(self.sim)):
+            return
+        sec, nsec = self.stamp_of(s)
+        item = ((s, sec, nsec, self.stamp_skip, self.n_sub, self._kf_event), keyframe.take(self.sim))
+        self._kf_event = 0
+        self._kf_next = s + self._kf_period_steps
+        try:
+            self._kf_queue.put_nowait(item)
+        except queue.Full:
+            self.get_logger().warning("deformable/keyframe: the keyframe thread is behind; keyframe dropped",
+                                      throttle_duration_sec=5.0)
+
+    def _keyframe_loop(self):
+        from ..bag.session import encode_keyframe
+        while True:
+            item = self._kf_queue.get()
+            if item is None or self._closing:
+                return
+            try:
+                self.pub_keyframe.publish(encode_keyframe(*item))
+                self.n_keyframes += 1
+            except Exception as e:  # noqa: BLE001 - the context going down at shutdown
+                if self.context.ok():
+                    self.get_logger().error(f"deformable/keyframe: {type(e).__name__}: {e}",
+                                            throttle_duration_sec=5.0)
 
     def _loop_error(self, e):
         if self.context.ok():               # not the context going down under a loop at SIGINT
@@ -403,6 +490,7 @@ class SimNode(Node):
         sim = self.sim
         if self._reset_req.is_set():
             sim.reset()
+            self._kf_event = 2
             self._applied = None
             self._reset_req.clear()
             self._reset_done.set()
@@ -439,6 +527,7 @@ class SimNode(Node):
             self._publish_local(stamp, force, diverged)
         if self.pub_clock is not None:
             self.pub_clock.publish(cdr.encode_clock(stamp))
+        self._keyframe_tick()
         if self._frame_req.is_set():
             self._frame_req.clear()
             self._frame_snap = sim.frame()     # a copy of x, or of a reduced model's z: µs
@@ -597,6 +686,7 @@ class SimNode(Node):
             "diverged_steps": self.n_diverged, "last_divergence": self.last_divergence,
             "nonfinite_wrenches": self.n_nonfinite, "clamped_wrenches": self.n_clamped,
             "rejected_probe_poses": self.n_bad_pose, "applied_poses": self.n_applied,
+            "keyframes": self.n_keyframes,
             "mesh_rate_hz": f"{mesh_rate:.2f}", "mesh_messages": n_mesh,
             "mesh_encode_p50_ms": f"{self.mesh_encode.percentile(50) * 1e3:.3f}",
             "mesh_publish_p50_ms": f"{self.mesh_publish.percentile(50) * 1e3:.3f}",

@@ -14,6 +14,10 @@ a lost sample is replaced 1 ms later rather than retransmitted.
 - :data:`MESH`        /deformable/mesh: reliable, keep_last 1 (a late frame is superseded).
 - :data:`APPLIED`     /deformable/probe_applied: reliable, keep_last 1000, transient_local, so a
   recorder that joins a little late still receives the applied poses it needs to re-simulate.
+- :data:`SCENE`       deformable/scene: reliable, keep_last 1, transient_local (a recorder started at
+  any time gets the scene; bag/session.py).
+- :data:`KEYFRAME`    deformable/keyframe: reliable, keep_last 4, volatile (a late recorder's first
+  keyframe is one published after it matched, so that what follows it is in the bag).
 - :data:`DIAGNOSTICS` /diagnostics: reliable, keep_last 10.
 - :data:`CLOCK`       /clock: reliable, keep_last 1 (rclpy's time source reads it best-effort).
 """
@@ -27,6 +31,10 @@ MESH = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                   reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 APPLIED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+SCENE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                   reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+KEYFRAME = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=4,
+                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 DIAGNOSTICS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                          reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 CLOCK = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
