@@ -51,6 +51,7 @@ POSE_TOPIC = "/probe/pose"
 ANCHOR_TOPIC = "/deformable/time_anchor"
 SCENE_TOPIC = "/deformable/scene"
 KEYFRAME_TOPIC = "/deformable/keyframe"
+LOCAL_TOPIC = "/probe/local_model"
 HISTORY_DEPTH = 1000           # sim_node's transient-local depth of probe_applied and time_anchor
 CUT_MARGIN_MIN_S = 0.1         # a cut bag: wrenches this close to the cut are not compared (at least)
 
@@ -86,6 +87,7 @@ class ResimResult:
     keyframe_mismatch: str = ""
     not_compared_tail: int = 0     # a cut bag: wrenches before the cut left out
     dds_lost: dict = field(default_factory=dict)
+    local_inputs: bool = False     # the bag has probe/local_model (the centre of every tick)
 
     @property
     def ok(self) -> bool:
@@ -99,7 +101,8 @@ class ResimResult:
         else:
             verdict = "DIFFERS (the state left a recorded keyframe)"
         how = ("probe centres from /probe/pose by sample and hold (APPROXIMATE: the bag has no "
-               f"{APPLIED_TOPIC})") if self.approximate else "probe centres from deformable/probe_applied"
+               f"{APPLIED_TOPIC})") if self.approximate else ("probe centres from deformable/probe_applied"
+                                      + (" and probe/local_model" if self.local_inputs else ""))
         ns = self.namespace or "/"
         lines = [f"resim {self.bag}: scene {self.scene} ({self.scene_source}; {self.method}, dt {self.dt:g} s), "
                  f"namespace {ns}, from {self.start}",
@@ -109,8 +112,11 @@ class ResimResult:
             lines.append(f"state checked against {self.keyframes_checked} later keyframes: "
                          + (self.keyframe_mismatch or "identical"))
         if self.dds_lost:
-            lines.append("DDS drops reported by the recorder: " + ", ".join(
-                f"{t}: {n}" for t, n in sorted(self.dds_lost.items())))
+            lines.append("messages the recorder saw lost before it took them (publication sequence gaps): " +
+                         ", ".join(f"{t}: {n}" for t, n in sorted(self.dds_lost.items())))
+        else:
+            lines.append("messages lost before the recorder took them: not stated by this bag (no dds_lost "
+                         "counts in its metadata: another recorder, or not closed)")
         lines.append(f"max |dF| = {self.max_diff:.3e} N, RMS = {self.rms_diff:.3e} N "
                      f"(tolerance {self.tolerance:g} N): {verdict}")
         lines += [f"INCOMPLETE bag: {r}; only what it holds was re-simulated" for r in self.incomplete]
@@ -156,7 +162,8 @@ def resimulate(bag, scene=None, tolerance=1e-9, namespace=None) -> ResimResult:
     topics = {t.name for t in md.topics}
     ns = _namespace(topics, namespace)
     T = {k: ns + v for k, v in (("wrench", WRENCH_TOPIC), ("applied", APPLIED_TOPIC), ("pose", POSE_TOPIC),
-                                ("anchor", ANCHOR_TOPIC), ("scene", SCENE_TOPIC), ("keyframe", KEYFRAME_TOPIC))}
+                                ("anchor", ANCHOR_TOPIC), ("scene", SCENE_TOPIC), ("keyframe", KEYFRAME_TOPIC),
+                                ("local", LOCAL_TOPIC))}
     by_topic = {v: k for k, v in T.items()}
     raw = {k: [] for k in T}
     last_log = None
@@ -263,6 +270,16 @@ def resimulate(bag, scene=None, tolerance=1e-9, namespace=None) -> ResimResult:
     else:
         raise ResimError(f"{bag}: neither {T['applied']} nor {T['pose']}: no probe to apply")
 
+    # probe/local_model (after every tick while a probe is applied): the centre that tick used
+    local = {}
+    for _log, data in raw["local"]:
+        try:
+            _labels, v = decode_float64_array(data)
+        except ValueError as exc:
+            raise ResimError(f"{T['local']}: {exc}") from None
+        if len(v) >= 6:
+            local[int(round(node_step(int(v[0]) * 1_000_000_000 + int(v[1]))))] = v[3:6]
+
     # ---- where to start
     def oldest_complete(msgs):
         """Stamp from which the bag holds every message of a transient-local topic (None: all)."""
@@ -308,10 +325,26 @@ def resimulate(bag, scene=None, tolerance=1e-9, namespace=None) -> ResimResult:
                          "seems to start mid-session, while re-simulation from rest needs its start")
     later = {nd["step"]: (nd, kf) for nd, kf, _ in keyframes if start_kf is not None and nd["step"] > s0}
 
-    # ---- how far: a cut bag is compared up to a margin before its cut
+    # ---- how far: a cut bag is compared only as far as its inputs are certain
     last = max(recorded)
     tail = 0
-    if incomplete and last_log is not None:
+    if incomplete and local:
+        # every tick with a probe has its probe/local_model (published right after the wrench):
+        # the first tick without one, where a probe may be applied, ends what is certain
+        present = sim.probe_center is not None
+        first_applied = min((k for k in applied if k > s0), default=None)
+        horizon = last
+        for k in range(s0 + n_sub, last + 1, n_sub):
+            present = present or (first_applied is not None and first_applied <= k)
+            if present and k not in local:
+                horizon = k - n_sub
+                break
+        if horizon < last:
+            tail = sum(1 for k in recorded if k > horizon)
+            notes.append(f"the bag is cut: its last {tail} wrenches (from step {horizon + n_sub}) were not compared: "
+                         f"the probe input of step {horizon + n_sub} ({T['local']}) is not in the bag")
+            last = horizon
+    elif incomplete and last_log is not None:
         lags = []
         for stamp, _v, log_t in app:
             s = int(round(node_step(stamp)))
@@ -319,6 +352,9 @@ def resimulate(bag, scene=None, tolerance=1e-9, namespace=None) -> ResimResult:
                 lags.append(log_t - rec_log[s])
         margin = max(CUT_MARGIN_MIN_S * 1e9, 2.0 * max(lags, default=0))
         keep = [s for s in recorded if rec_log[s] <= last_log - margin and s > s0]
+        if not keep:
+            raise ResimError(f"{bag}: the bag is cut and has no {T['local']}: no wrench after the start lies "
+                             f"{margin / 1e9:.3f} s before the cut (twice the largest input delay seen), none is certain")
         if keep:
             new_last = max(keep)
             tail = sum(1 for s in recorded if s > new_last)
@@ -342,6 +378,9 @@ def resimulate(bag, scene=None, tolerance=1e-9, namespace=None) -> ResimResult:
             while pi < len(pending) and pending[pi] <= s + 1:
                 sim.set_probe(applied[pending[pi]], radius)
                 pi += 1
+            c = local.get(s + n_sub)
+            if c is not None:
+                sim.set_probe(c, radius)            # the centre this tick used (no-op when applied said it)
             sim.step(n_sub)
             s += n_sub
             i = index.get(s)
@@ -370,7 +409,7 @@ def resimulate(bag, scene=None, tolerance=1e-9, namespace=None) -> ResimResult:
                        incomplete=incomplete, diffs=diffs, namespace=ns, scene_source=source, start=start,
                        first_step=order[0] if order else s0 + n_sub, last_step=last, missing=missing,
                        keyframes_checked=checked, keyframe_mismatch=kf_bad, not_compared_tail=tail,
-                       dds_lost=_dds_lost(md, ns))
+                       dds_lost=_dds_lost(md, set(T.values())), local_inputs=bool(local))
 
 
 def _compare_state(sim, kf, s) -> str:
@@ -385,10 +424,11 @@ def _compare_state(sim, kf, s) -> str:
     return ""
 
 
-def _dds_lost(md, ns) -> dict:
-    """Messages the recorder saw DDS lose ('dds_lost.<topic>' in custom_data), per topic."""
+def _dds_lost(md, topics) -> dict:
+    """The recorder's count of messages lost before it took them ('dds_lost.<topic>' in
+    custom_data: publication sequence gaps), for the topics re-simulation reads."""
     out = {}
     for k, v in (md.custom_data or {}).items():
-        if k.startswith("dds_lost.") and str(v).isdigit() and int(v) > 0:
-            out[k[len("dds_lost."):]] = int(v)
+        if k.startswith("dds_lost.") and k[len("dds_lost."):] in topics:
+            out[k[len("dds_lost."):]] = int(v) if str(v).isdigit() else v
     return out

@@ -342,6 +342,10 @@ class BagWriter:
             starting_time_ns=start, duration_ns=dur, message_count=self._count,
             custom_data=dict(self._custom_data), ros_distro=self._ros_distro)
 
+    def set_custom_data(self, key: str, value: str) -> None:
+        """Add or replace a metadata.yaml ``custom_data`` entry (written at close)."""
+        self._custom_data[str(key)] = str(value)
+
     def close(self) -> BagMetadata:
         """Write the last chunk, the `rosbag2` metadata record, summary, footer; then
         metadata.yaml. Idempotent."""

@@ -12,7 +12,9 @@ Parameters (validated at start; a bad value stops the node naming it; all read-o
   output (string)          bag directory; default bags/session_<UTC yyyymmddTHHMMSSZ>
   overwrite (bool)         replace an existing bag in `output` (default false: refuse)
   discovery_period_s (double)  s between graph polls, so topics that appear late are picked up
-  queue_depth (int)        subscription history depth (keep_last), messages
+  queue_depth (int)        subscription history depth (keep_last), messages (default 5000: 5 s at
+                           1 kHz, so a recorder starved of CPU for seconds loses nothing from
+                           its own queue; see docs/bags.md, "QoS")
   compression (string)     zstd | lz4 | none (MCAP chunk compression)
   chunk_size (int)         bytes per chunk; chunk_interval_s (double) s per chunk at most
   poll_period_s (double)   s between takes of the queued messages (0 < s <= 0.1)
@@ -54,7 +56,7 @@ from ..ros import shutdown
 
 DEFAULT_TOPICS = ["operator/pose", "probe/pose", "probe/wrench", "operator/force_feedback",
                   "deformable/mesh", "/diagnostics", "deformable/probe_applied", "deformable/time_anchor",
-                  "deformable/scene", "deformable/keyframe"]      # relative: resolved in the node's namespace
+                  "deformable/scene", "deformable/keyframe", "probe/local_model"]      # relative: resolved in the node's namespace
 DRAIN_ROUNDS = 4  # a poll takes at most DRAIN_ROUNDS * queue_depth messages per topic
 EXCLUDED_WITH_ALL = {"/rosout", "/parameter_events"}
 EXIT_BAD_PARAMETER = 2
@@ -94,7 +96,7 @@ class Recorder(Node):
         self.declare_parameter("output", "", _read_only())
         self.declare_parameter("overwrite", False, _read_only())
         self.declare_parameter("discovery_period_s", 0.5, _read_only())
-        self.declare_parameter("queue_depth", 1000, _read_only())
+        self.declare_parameter("queue_depth", 5000, _read_only())
         self.declare_parameter("compression", "zstd", _read_only())
         self.declare_parameter("chunk_size", 1024 * 1024, _read_only())
         self.declare_parameter("chunk_interval_s", 0.5, _read_only())
@@ -145,6 +147,9 @@ class Recorder(Node):
         self._reorder_window_s = float(p["reorder_window_s"])
         self._out_of_order_reported = 0
         self._subs = {}      # topic -> (subscription, message class) or None (skipped)
+        self._seq = {}       # topic -> last publication sequence number taken (one publisher only)
+        self.lost = {}       # topic -> messages whose sequence numbers never arrived (DDS or queue drops)
+        self._multi = set()  # topics with more than one publisher: no sequence-gap count
         self._unmatched = {}  # topic -> subscription not yet matched to a publisher
         # Subscriptions live on a second node that no executor spins: a steady timer takes
         # every queued message from all of them, so a 1 kHz topic costs one take per
@@ -169,6 +174,13 @@ class Recorder(Node):
         self.get_logger().info(f"recording to {self.writer.path} "
                                f"({'all topics' if self.all_topics else ', '.join(self.topics)})")
 
+    def _check_publishers(self):
+        """Sequence gaps mean loss only on a topic with one publisher (the numbers are per
+        writer): a topic that has or had several is left out of the count."""
+        for topic, entry in self._subs.items():
+            if entry is not None and topic not in self._multi and entry[0].get_publisher_count() > 1:
+                self._multi.add(topic)
+
     def _wanted(self, name: str) -> bool:
         if name in self._subs:
             return False
@@ -177,6 +189,7 @@ class Recorder(Node):
         return name in self.topics
 
     def _discover(self):
+        self._check_publishers()
         for name, types in self.get_topic_names_and_types():
             if not self._wanted(name) or not types:
                 continue
@@ -231,13 +244,22 @@ class Recorder(Node):
             if entry is None:
                 continue
             sub, cls = entry
+            last = self._seq.get(topic)
             with sub.handle:
                 take = sub.handle.take_message
                 for _ in range(batch):
                     got = take(cls, True)
                     if got is None:
                         break
-                    taken.append((stamp(got[1]), len(taken), topic, got[0]))
+                    info = got[1]
+                    taken.append((stamp(info), len(taken), topic, got[0]))
+                    seq = info.get("publication_sequence_number") if isinstance(info, dict) else None
+                    if seq:
+                        if last is not None and seq > last + 1 and topic not in self._multi:
+                            self.lost[topic] = self.lost.get(topic, 0) + seq - last - 1
+                        last = seq
+            if last is not None:
+                self._seq[topic] = last
         taken.sort()
         write = self.writer.write
         for t, _i, topic, data in taken:
@@ -268,12 +290,20 @@ class Recorder(Node):
             return value
 
     def close(self):
-        """Stop recording and finalise the bag; returns its metadata."""
+        """Stop recording and finalise the bag; returns its metadata. Messages lost before they
+        were taken (gaps in a topic's publication sequence numbers) go to custom_data as
+        ``dds_lost.<topic>`` (0 for every recorded topic when none were lost), which `bag resim`
+        reports."""
         if not self.writer.closed:
             try:
                 self._poll()  # what arrived since the last poll
             except Exception as exc:  # context already shut down: keep what we have
                 self.get_logger().warning(f"last poll failed: {exc}")
+            self._check_publishers()
+            for topic, entry in self._subs.items():
+                if entry is not None:
+                    self.writer.set_custom_data(f"dds_lost.{topic}", "n/a (several publishers)" if topic in self._multi
+                                                else self.lost.get(topic, 0))
         for entry in list(self._subs.values()):
             if entry is not None:
                 self._sub_node.destroy_subscription(entry[0])
@@ -287,6 +317,11 @@ def summary_line(md, path, writer=None) -> str:
     per = ", ".join(f"{t.name}: {t.message_count}" for t in sorted(md.topics, key=lambda t: t.name))
     line = (f"recorder: wrote {md.message_count} messages in {md.duration_ns / 1e9:.3f} s to "
             f"{path} ({per or 'no topics'})")
+    lost = {k[len("dds_lost."):]: v for k, v in md.custom_data.items() if k.startswith("dds_lost.")}
+    if lost:
+        bad = {k: v for k, v in lost.items() if str(v).isdigit() and str(v) != "0"}
+        line += "; lost before taken (sequence gaps): " + (", ".join(f"{k}: {v}" for k, v in sorted(bad.items()))
+                                                            if bad else "none")
     if writer is not None:
         line += (f"; log-time order: {writer.out_of_order_messages} out of order, "
                  f"{writer.late_messages} later than the reorder window but in place, "

@@ -7,9 +7,11 @@ is the one that matters (a queue of older ones is latency: 5 queued poses at 1 k
 a lost sample is replaced 1 ms later rather than retransmitted.
 
 - :data:`HAPTIC_PUB`  /operator/pose, /probe/pose, /probe/wrench, /operator/force_feedback, the
-  driver command topics: reliable, keep_last 1000, volatile (a reliable reader that falls behind
-  — a recorder on a loaded machine, starved for up to 0.7 s in scripts/bench_recorder.py — can
-  still be repaired from 1 s of history; best-effort haptic readers are not slowed by it).
+  driver command topics: reliable, keep_last 5000, volatile. A reliable reader that falls behind
+  (a recorder on a loaded machine, starved for up to 1.5 s here) is repaired from the writer's
+  history only after the writer's next heartbeat (Fast DDS: every 3 s) and its NACK: the history
+  must outlive that, 5 s at 1 kHz (1000 lost up to 389 steps of wrench in a row, docs/bags.md);
+  best-effort haptic readers are not slowed by it.
 - :data:`HAPTIC_SUB`  subscriptions to those: best_effort, keep_last 1.
 - :data:`MESH`        /deformable/mesh: reliable, keep_last 1 (a late frame is superseded).
 - :data:`APPLIED`     /deformable/probe_applied: reliable, keep_last 1000, transient_local, so a
@@ -23,7 +25,7 @@ a lost sample is replaced 1 ms later rather than retransmitted.
 """
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-HAPTIC_PUB = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+HAPTIC_PUB = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000,
                         reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 HAPTIC_SUB = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                         reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)
