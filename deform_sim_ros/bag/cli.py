@@ -11,6 +11,7 @@ import sys
 from .errors import BagError
 
 EXIT_BAG_ERROR = 2
+EXIT_CORRUPT = 1     # bag info: the bag reads, but chunks fail their CRC (named on stdout)
 
 
 def _fail(prog: str, exc: Exception) -> int:
@@ -24,10 +25,15 @@ def cmd_info(args) -> int:
 
     try:
         reader = BagReader(args.bag)
-        text = format_info(reader)
+        bad = [] if args.quick else reader.verify()
+        text = format_info(reader, bad)
     except BagError as exc:
         return _fail("bag info", exc)
     sys.stdout.write(text)
+    if bad:
+        print(f"error: {len(bad)} corrupt chunk(s) in {args.bag} (listed under Corrupt:); "
+              f"`deform-sim bag repair {args.bag}` keeps every chunk whose CRC is good", file=sys.stderr)
+        return EXIT_CORRUPT
     if reader.truncated:
         print(f"warning: {', '.join(str(f) for f in reader.truncated)} truncated (recorder did not "
               f"close it); the counts are the messages its complete chunks hold. "
@@ -67,6 +73,8 @@ def add_bag_commands(sub) -> None:
     """Add info, repair and resim parsers to `sub` (an argparse subparsers object)."""
     p = sub.add_parser("info", help="topics, types, counts and duration of a bag (as ros2 bag info)")
     p.add_argument("bag", help="bag directory (or .mcap file)")
+    p.add_argument("--quick", action="store_true",
+                   help="skip the check of every chunk (decompression and CRC); counts only")
     p.set_defaults(func=cmd_info)
 
     p = sub.add_parser("repair", help="recover a bag whose recorder was killed; rewrite metadata.yaml")

@@ -27,10 +27,20 @@ def format_time_point(ns: int) -> str:
             f"{ns % 1_000_000_000:09d} ({_sec(ns)})")
 
 
-def format_info(reader: BagReader) -> str:
+def describe_bad_chunk(c: dict) -> str:
+    """One line naming a damaged chunk (BagReader.verify)."""
+    span = ""
+    if c.get("start_ns") is not None:
+        span = f", log time {_sec(c['start_ns'])}..{_sec(c['end_ns'])} s"
+    return (f"{c['file']}: chunk at byte {c['offset']} ({c['length']} bytes{span}, "
+            f"{c['messages']} messages by its index): {c['reason']}")
+
+
+def format_info(reader: BagReader, bad_chunks=None) -> str:
     """The info text of an open bag: counts, times and topics of what its files hold
     (`BagReader.content`, not metadata.yaml's counts), and, when the bag is truncated,
-    repaired or disagrees with its metadata.yaml, a last `Incomplete:` block saying why."""
+    repaired or disagrees with its metadata.yaml, a last `Incomplete:` block saying why; with
+    ``bad_chunks`` (BagReader.verify) a `Corrupt:` block naming every damaged chunk."""
     md = reader.content()
     lines = [""]
     paths = md.relative_file_paths or [f.name for f in reader.files]
@@ -54,4 +64,10 @@ def format_info(reader: BagReader) -> str:
     if reasons:
         lines.append("Incomplete:        " + reasons[0])
         lines += [" " * _INDENT + r for r in reasons[1:]]
+    if bad_chunks:
+        n = sum(c["messages"] for c in bad_chunks)
+        rows = [f"{len(bad_chunks)} chunk(s) fail their check; their {n} messages cannot be trusted "
+                "(counts above include them)"] + [describe_bad_chunk(c) for c in bad_chunks]
+        lines.append("Corrupt:           " + rows[0])
+        lines += [" " * _INDENT + r for r in rows[1:]]
     return "\n".join(lines) + "\n"

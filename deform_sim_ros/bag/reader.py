@@ -6,7 +6,11 @@ file is read record by record from the start (no summary needed): records are le
 so a file cut anywhere yields every record before the cut, in particular every complete chunk.
 A file that ends before its footer is *truncated* (`BagReader.truncated`); damage inside a
 complete record (bad CRC, undecodable chunk, impossible opcode, in a closed file a length past
-its end) is *corrupt* (BagCorruptError).
+its end) is *corrupt* (BagCorruptError). A chunk's messages are handed out only once the whole
+chunk has been checked (it decompresses to its stated size, its CRC matches, its records parse),
+so a reader never passes on part of a damaged chunk. With ``skip_corrupt`` a damaged chunk is
+left out instead of raising, and listed (`McapScan.bad_chunks`, `BagReader.verify()`: its byte
+offset, log-time range, the messages its message indexes count, and why).
 Messages come out in file order, which for our writer is log-time order; data is the
 serialized CDR exactly as stored.
 
@@ -30,7 +34,7 @@ from . import qos as qos_mod
 
 MAGIC = b"\x89MCAP0\r\n"
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
-OP_METADATA, OP_DATA_END = 0x0C, 0x0F
+OP_MESSAGE_INDEX, OP_METADATA, OP_DATA_END = 0x07, 0x0C, 0x0F
 _U16, _U32, _U64 = struct.Struct("<H"), struct.Struct("<I"), struct.Struct("<Q")
 _MSG_HEAD = struct.Struct("<HIQQ")
 _CHUNK_HEAD = struct.Struct("<QQQI")
@@ -136,8 +140,10 @@ class McapScan:
     incomplete record starts, or None), `chunks` (complete chunks read), `metadata_records`.
     """
 
-    def __init__(self, path):
+    def __init__(self, path, skip_corrupt: bool = False):
         self.path = Path(path)
+        self.skip_corrupt = skip_corrupt
+        self.bad_chunks = []      # with skip_corrupt: one dict per damaged chunk left out
         self.schemas = {}
         self.channels = {}
         self.metadata_records = {}
@@ -204,9 +210,26 @@ class McapScan:
         """(channel_id, sequence, log_time_ns, publish_time_ns, data), schemas and channels
         being collected on the way."""
         with open(self.path, "rb") as f:
+            bad = None
             for opcode, body, offset in self._records(f):
+                if opcode != OP_MESSAGE_INDEX:
+                    bad = None
                 if opcode == OP_CHUNK:
-                    yield from self._chunk(body, offset)
+                    try:
+                        records = self._chunk(body, offset)
+                    except BagCorruptError as exc:
+                        if not self.skip_corrupt:
+                            raise
+                        bad = self._bad_chunk(body, offset, exc)
+                        continue
+                    yield from records
+                elif opcode == OP_MESSAGE_INDEX:
+                    if bad is not None:         # the index after a bad chunk counts its messages
+                        try:
+                            n = _U32.unpack_from(body, 2)[0]
+                            bad["messages"] += n // 16
+                        except struct.error:
+                            pass
                 elif opcode in (OP_SCHEMA, OP_CHANNEL, OP_MESSAGE):
                     m = self._inner(opcode, body, offset)
                     if m is not None:
@@ -227,7 +250,21 @@ class McapScan:
                         raise BagCorruptError(f"{self._where(offset)}: malformed header record") from None
                     self.header = (profile, library)
 
-    def _chunk(self, body, offset):
+    def _bad_chunk(self, body, offset, exc) -> dict:
+        try:
+            start, end = struct.unpack_from("<QQ", body, 0)
+        except struct.error:
+            start = end = None
+        where = self._where(offset)
+        reason = str(exc)
+        reason = reason[len(where) + 2:] if reason.startswith(where + ": ") else reason
+        entry = {"file": self.path.name, "offset": offset, "length": 9 + len(body), "start_ns": start,
+                 "end_ns": end, "messages": 0, "reason": reason}
+        self.bad_chunks.append(entry)
+        return entry
+
+    def _chunk(self, body, offset) -> list:
+        """The message tuples of one chunk, after checking all of it (BagCorruptError if not)."""
         where = self._where(offset)
         try:
             start, end, usize, ucrc = _CHUNK_HEAD.unpack_from(body, 0)
@@ -249,9 +286,9 @@ class McapScan:
             raise BagCorruptError(f"{where}: chunk holds {len(raw)} bytes, its header says {usize}")
         if ucrc and zlib.crc32(raw) != ucrc:
             raise BagCorruptError(f"{where}: chunk CRC mismatch")
-        self.chunks += 1
         raw = memoryview(raw)
         pos = 0
+        out = []
         while pos < len(raw):
             if pos + 9 > len(raw):
                 raise BagCorruptError(f"{where}: record header cut inside the chunk")
@@ -261,8 +298,10 @@ class McapScan:
                 raise BagCorruptError(f"{where}: record 0x{opcode:02x} runs past the end of the chunk")
             m = self._inner(opcode, raw[pos + 9:pos + 9 + length], offset)
             if m is not None:
-                yield m
+                out.append(m)
             pos += 9 + length
+        self.chunks += 1
+        return out
 
 
 def _find_files(path: Path):
@@ -440,6 +479,20 @@ class BagReader:
         return {"file": fi, "complete": scan.complete, "truncated_at": scan.truncated_at, "size": size,
                 "repair": scan.metadata_records.get(REPAIR_RECORD)}
 
+    def verify(self) -> list:
+        """Read every chunk of every file and check it (decompression, size, CRC, records);
+        one dict per damaged chunk (file, offset, length, start_ns, end_ns, messages, reason),
+        [] for a sound bag. Damage to the record framing itself (a length or opcode) still
+        raises BagCorruptError: nothing after it can be located."""
+        out = []
+        for path in self.files:
+            scan = McapScan(path, skip_corrupt=True)
+            for _ in scan.raw_messages():
+                pass
+            out += scan.bad_chunks
+        self._bad_chunks = out
+        return out
+
     def incomplete(self) -> list:
         """One sentence per reason the bag holds less than was recorded, or disagrees with its
         metadata.yaml; [] for a complete, consistent bag."""
@@ -454,12 +507,18 @@ class BagReader:
                            "its complete chunks, the rest of the recording is lost")
             rep = st["repair"]
             if rep:
+                cut = str(rep.get("dropped_bytes", "?")) != "0" or str(rep.get("dropped_chunks", "0")) in ("0", "")
                 out.append(f"{fi.path} was repaired by `deform-sim bag repair` "
-                           f"({rep.get('repaired_at_utc', 'time unknown')}) from a truncated file of "
-                           f"{rep.get('original_bytes', '?')} bytes: the "
-                           f"{rep.get('dropped_bytes', '?')} bytes of its incomplete last record were "
-                           f"dropped and what was recorded after the cut is not in the bag; it holds "
-                           f"the {fi.message_count} messages of the complete chunks")
+                           f"({rep.get('repaired_at_utc', 'time unknown')}) from a "
+                           + (f"truncated file of {rep.get('original_bytes', '?')} bytes: the "
+                              f"{rep.get('dropped_bytes', '?')} bytes of its incomplete last record were "
+                              f"dropped and what was recorded after the cut is not in the bag; it holds "
+                              if cut else f"file of {rep.get('original_bytes', '?')} bytes with damaged chunks; it holds ")
+                           + f"the {fi.message_count} messages of the chunks that passed their check"
+                           + (f"; {rep.get('dropped_chunks')} chunk(s) that failed their check "
+                              f"({rep.get('dropped_messages', '?')} messages, at bytes "
+                              f"{rep.get('dropped_chunk_offsets', '?')}) were left out"
+                              if str(rep.get("dropped_chunks", "0")) not in ("0", "") else ""))
         y = self._yaml_metadata
         if y is None:
             if self.bag_dir is not None:
@@ -508,12 +567,15 @@ class BagReader:
                          type_description_hash=ch.metadata.get("topic_type_hash", ""))
 
     def messages(self, topics=None, start_ns: Optional[int] = None,
-                 end_ns: Optional[int] = None) -> Iterator[BagMessage]:
+                 end_ns: Optional[int] = None, skip_corrupt: bool = False) -> Iterator[BagMessage]:
         """Stored messages in file order, optionally only `topics` and log times in
-        [start_ns, end_ns)."""
+        [start_ns, end_ns); with `skip_corrupt`, damaged chunks are left out (and listed in
+        `skipped_chunks`) instead of raising."""
         wanted = set(topics) if topics else None
+        self.skipped_chunks = []
         for path in self.files:
-            scan = McapScan(path)
+            scan = McapScan(path, skip_corrupt=skip_corrupt)
+            scan.bad_chunks = self.skipped_chunks
             names = {}
             for cid, seq, log_t, pub_t, data in scan.raw_messages():
                 entry = names.get(cid)

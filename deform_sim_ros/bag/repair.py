@@ -7,8 +7,12 @@ that ends before its footer is rewritten, next to the original, into a complete 
 is kept as `<name>.mcap.truncated`. A rewritten file carries a metadata record
 `deform_sim_ros.repair` (original_bytes, kept_bytes, dropped_bytes, messages, repaired_at_utc),
 so that `bag info` and `bag resim` can say that the recording it holds was cut. Files that are
-complete are left untouched. metadata.yaml is then rebuilt from what the files hold. Only files
-inside the bag directory are written.
+complete and sound are left untouched. A file with damaged chunks (CRC mismatch, a chunk that does
+not decompress or whose records do not parse: `BagReader.verify`) is rewritten the same way with
+every chunk that passes its check, messages bit for bit, and without the damaged ones (the
+repair record lists them: `dropped_chunks`, `dropped_messages`, `dropped_chunk_offsets`); with
+`keep_original` the original stays as `<name>.mcap.corrupt`. metadata.yaml is then rebuilt from
+what the files hold. Only files inside the bag directory are written.
 """
 import os
 import time
@@ -29,20 +33,25 @@ class RepairReport:
     bag_dir: Path
     rewritten: list = field(default_factory=list)
     dropped_bytes: int = 0
+    dropped_chunks: list = field(default_factory=list)   # BagReader.verify() entries left out
     metadata: BagMetadata = None
 
     def summary(self) -> str:
         md = self.metadata
         what = (f"rewrote {', '.join(p.name for p in self.rewritten)} "
-                f"(dropped an incomplete tail of {self.dropped_bytes} bytes)") if self.rewritten \
-            else "all files complete"
+                f"(dropped an incomplete tail of {self.dropped_bytes} bytes"
+                + (f" and {len(self.dropped_chunks)} corrupt chunk(s) holding "
+                   f"{sum(c['messages'] for c in self.dropped_chunks)} messages, at bytes "
+                   f"{', '.join(str(c['offset']) for c in self.dropped_chunks)}" if self.dropped_chunks else "")
+                + ")") if self.rewritten else "all files complete and sound"
         return (f"{self.bag_dir}: {what}; metadata.yaml written: {md.message_count} messages on "
                 f"{len(md.topics)} topics, {md.duration_ns / 1e9:.3f} s")
 
 
-def _rewrite(src: Path, keep_original: bool) -> int:
-    """Rewrite one truncated file in place; returns the bytes dropped from its tail."""
-    scan = McapScan(src)
+def _rewrite(src: Path, keep_original: bool, suffix: str = ".truncated"):
+    """Rewrite one truncated or damaged file in place, keeping every chunk that passes its check;
+    returns (bytes dropped from its tail, damaged chunks left out)."""
+    scan = McapScan(src, skip_corrupt=True)
     tmp = src.with_name(src.name + ".repair.tmp")
     if tmp.exists():
         tmp.unlink()
@@ -90,9 +99,12 @@ def _rewrite(src: Path, keep_original: bool) -> int:
         w.flush()
         size = src.stat().st_size
         kept = scan.truncated_at if scan.truncated_at is not None else size
+        bad = scan.bad_chunks
         w.add_metadata(REPAIR_RECORD, {
             "original_bytes": str(size), "kept_bytes": str(kept), "dropped_bytes": str(size - kept),
-            "messages": str(count),
+            "messages": str(count), "dropped_chunks": str(len(bad)),
+            "dropped_messages": str(sum(c["messages"] for c in bad)),
+            "dropped_chunk_offsets": ",".join(str(c["offset"]) for c in bad),
             "repaired_at_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())})
         w.finish()
         sink.fsync()
@@ -103,9 +115,9 @@ def _rewrite(src: Path, keep_original: bool) -> int:
     sink.close()
     dropped = src.stat().st_size - (scan.truncated_at or src.stat().st_size)
     if keep_original:
-        os.replace(src, src.with_name(src.name + ".truncated"))
+        os.replace(src, src.with_name(src.name + suffix))
     os.replace(tmp, src)
-    return dropped
+    return dropped, bad
 
 
 def repair(bag, keep_original=False) -> RepairReport:
@@ -126,9 +138,17 @@ def repair(bag, keep_original=False) -> RepairReport:
         raise NotABagError(f"{bag}: not a bag (no .mcap file to repair)")
     report = RepairReport(bag_dir=bag)
     for f in files:
-        if not has_footer(f):
-            report.dropped_bytes += _rewrite(f, keep_original)
-            report.rewritten.append(f)
+        closed = has_footer(f)
+        if closed:
+            check = McapScan(f, skip_corrupt=True)
+            for _ in check.raw_messages():
+                pass
+            if not check.bad_chunks:
+                continue
+        dropped, bad = _rewrite(f, keep_original, ".truncated" if not closed else ".corrupt")
+        report.dropped_bytes += dropped
+        report.dropped_chunks += bad
+        report.rewritten.append(f)
     md_path = bag / METADATA_FILENAME
     if md_path.exists():
         md_path.unlink()

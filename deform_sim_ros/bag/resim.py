@@ -325,68 +325,69 @@ def resimulate(bag, scene=None, tolerance=1e-9, namespace=None) -> ResimResult:
                          "seems to start mid-session, while re-simulation from rest needs its start")
     later = {nd["step"]: (nd, kf) for nd, kf, _ in keyframes if start_kf is not None and nd["step"] > s0}
 
-    # ---- how far: a cut bag is compared only as far as its inputs are certain
+    # ---- how far. A tick's input is certain when the bag has its probe/local_model (sim_node
+    # publishes it after every tick with a probe), or no probe is applied; without that topic,
+    # when the tick's wrench is there. At an uncertain tick (a hole: DDS loss, a corrupt chunk
+    # left out by repair, the cut) comparison stops and resumes at the next keyframe.
     last = max(recorded)
     tail = 0
-    if incomplete and local:
-        # every tick with a probe has its probe/local_model (published right after the wrench):
-        # the first tick without one, where a probe may be applied, ends what is certain
-        present = sim.probe_center is not None
-        first_applied = min((k for k in applied if k > s0), default=None)
-        horizon = last
-        for k in range(s0 + n_sub, last + 1, n_sub):
-            present = present or (first_applied is not None and first_applied <= k)
-            if present and k not in local:
-                horizon = k - n_sub
-                break
-        if horizon < last:
-            tail = sum(1 for k in recorded if k > horizon)
-            notes.append(f"the bag is cut: its last {tail} wrenches (from step {horizon + n_sub}) were not compared: "
-                         f"the probe input of step {horizon + n_sub} ({T['local']}) is not in the bag")
-            last = horizon
-    elif incomplete and last_log is not None:
+    if incomplete and not local and last_log is not None:
         lags = []
         for stamp, _v, log_t in app:
-            s = int(round(node_step(stamp)))
-            if s in rec_log:
-                lags.append(log_t - rec_log[s])
+            k = int(round(node_step(stamp)))
+            if k in rec_log:
+                lags.append(log_t - rec_log[k])
         margin = max(CUT_MARGIN_MIN_S * 1e9, 2.0 * max(lags, default=0))
-        keep = [s for s in recorded if rec_log[s] <= last_log - margin and s > s0]
+        keep = [k for k in recorded if rec_log[k] <= last_log - margin and k > s0]
         if not keep:
             raise ResimError(f"{bag}: the bag is cut and has no {T['local']}: no wrench after the start lies "
                              f"{margin / 1e9:.3f} s before the cut (twice the largest input delay seen), none is certain")
-        if keep:
-            new_last = max(keep)
-            tail = sum(1 for s in recorded if s > new_last)
-            last = new_last
-            notes.append(f"the bag is cut: the {tail} wrenches of its last {margin / 1e9:.3f} s of log time "
-                         "before the cut were not compared (their probe inputs may have been received after it)")
-    order = [s for s in sorted(recorded) if s0 < s <= last]
-    expected = len(range(s0 + n_sub, last + 1, n_sub))
-    missing = max(expected - len(order), 0)
-    if missing:
-        notes.append(f"{missing} of {expected} ticks in the compared range have no recorded wrench (not compared)")
-    diffs = np.zeros(len(order))
-    index = {s: i for i, s in enumerate(order)}
-    pending = sorted(s for s in applied if s0 < s <= last)
+        new_last = max(keep)
+        tail = sum(1 for k in recorded if k > new_last)
+        last = new_last
+        notes.append(f"the bag is cut and has no {T['local']}: the {tail} wrenches of its last {margin / 1e9:.3f} s "
+                     "of log time before the cut were not compared (their probe inputs may have been received after it)")
+    pending = sorted(k for k in applied if s0 < k <= last)
+    kf_steps = sorted(later)
     pi = 0
     first_bad = None
     checked, kf_bad = 0, ""
+    holes = []                      # (first uncertain step, step resumed at or None)
+    diffs, compared_steps = [], []
     s = s0
+
+    def certain(k):
+        if local:
+            return k in local or sim.probe_center is None
+        return k in recorded
+
     try:
         while s < last:
+            k = s + n_sub
             while pi < len(pending) and pending[pi] <= s + 1:
                 sim.set_probe(applied[pending[pi]], radius)
                 pi += 1
-            c = local.get(s + n_sub)
+            c = local.get(k)
             if c is not None:
                 sim.set_probe(c, radius)            # the centre this tick used (no-op when applied said it)
+            if not certain(k):
+                j = bisect.bisect_right(kf_steps, k - 1)
+                if j == len(kf_steps):
+                    holes.append((k, None))
+                    last = s
+                    break
+                s = kf_steps[j]
+                holes.append((k, s))
+                kfm.restore(sim, later[s][1])       # resume from the keyframe after the hole
+                while pi < len(pending) and pending[pi] <= s:
+                    pi += 1
+                continue
             sim.step(n_sub)
-            s += n_sub
-            i = index.get(s)
-            if i is not None:
+            s = k
+            if s in recorded:
                 d = float(np.linalg.norm(sim.probe_force - np.asarray(recorded[s])))
-                diffs[i] = d
+                diffs.append(d)
+                compared_steps.append(s)
                 if first_bad is None and d > tolerance:
                     first_bad = s
             if s in later:
@@ -400,14 +401,32 @@ def resimulate(bag, scene=None, tolerance=1e-9, namespace=None) -> ResimResult:
         raise ResimError(f"{T['keyframe']} at step {s}: {exc}") from None
     except Exception as exc:  # SimulationDiverged and friends
         raise ResimError(f"scene {scene_name!r}: simulation failed at step {s}: {exc}") from None
-    if not len(diffs):
-        raise ResimError(f"{bag}: no recorded wrench after the start ({start}) to compare")
+    if not diffs:
+        raise ResimError(f"{bag}: no recorded wrench after the start ({start}) with certain inputs to compare")
+    diffs = np.asarray(diffs)
+    skipped = 0
+    for h0, h1 in holes:
+        end = h1 if h1 is not None else max(recorded)
+        n = sum(1 for k in recorded if h0 <= k <= end)
+        skipped += n
+        what = "its probe input (probe/local_model) is not in the bag" if local else "its wrench is not in the bag"
+        notes.append(f"steps {h0}..{end}: not compared ({n} wrenches): step {h0}'s input is uncertain ({what}); "
+                     + (f"resumed from the keyframe at step {h1}" if h1 is not None else "no keyframe after it: "
+                        "comparison ends there (the bag is cut or stops)"))
+    if holes and holes[-1][1] is None:
+        tail = sum(1 for k in recorded if k >= holes[-1][0])
+    expected = len(range(s0 + n_sub, last + 1, n_sub)) - sum(
+        len(range(h0, h1 + 1, n_sub)) for h0, h1 in holes if h1 is not None)
+    missing = max(expected - len(diffs), 0)
+    if missing:
+        notes.append(f"{missing} of {expected} ticks in the compared range have no recorded wrench (not compared)")
+    compared_range = (compared_steps[0], compared_steps[-1])
     return ResimResult(bag=str(bag), scene=str(scene_name), method=str(sim.scene.integrator.method),
                        dt=sim.dt, steps=last - s0, compared=len(diffs), max_diff=float(diffs.max()),
                        rms_diff=float(np.sqrt(np.mean(diffs ** 2))), tolerance=float(tolerance),
                        approximate=approximate, first_mismatch_step=first_bad, notes=notes,
                        incomplete=incomplete, diffs=diffs, namespace=ns, scene_source=source, start=start,
-                       first_step=order[0] if order else s0 + n_sub, last_step=last, missing=missing,
+                       first_step=compared_range[0], last_step=compared_range[1], missing=missing,
                        keyframes_checked=checked, keyframe_mismatch=kf_bad, not_compared_tail=tail,
                        dds_lost=_dds_lost(md, set(T.values())), local_inputs=bool(local))
 

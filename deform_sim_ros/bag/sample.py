@@ -9,7 +9,8 @@ latest received probe pose, publishes `/deformable/probe_applied` when the centr
 (stamped t_k), `/probe/wrench` (stamped t_k, force on the probe, world frame) and
 `/operator/force_feedback` (device frame, saturated at 5 N); `/operator/pose` and `/probe/pose`
 come at 1 kHz, half a step ahead; `/deformable/mesh` (Marker TRIANGLE_LIST) at --mesh-hz and
-`/diagnostics` at 1 Hz; `/deformable/scene` (the scene's YAML text and hash) at the start and a
+`/diagnostics` at 1 Hz; `/probe/local_model` after every step (as sim_node: the centre that step
+used, its force and contact plane); `/deformable/scene` (the scene's YAML text and hash) at the start and a
 `/deformable/keyframe` (the whole state) after step 1 and every ``keyframe_period_s`` (at the
 first step from then on where the core's snapshot is due, as sim_node does: bag/session.py).
 ``namespace`` puts every topic but /diagnostics under it. Log times are the stamps plus fixed small latencies, from a fixed epoch,
@@ -37,6 +38,7 @@ TYPES = {
     "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
     "/deformable/scene": "std_msgs/msg/String",
     "/deformable/keyframe": "std_msgs/msg/Float64MultiArray",
+    "/probe/local_model": "std_msgs/msg/Float64MultiArray",
 }
 
 
@@ -62,6 +64,9 @@ def make_sample_session(out, scene="sphere", seconds=2.0, mesh_hz=5.0, overwrite
                         keyframe_period_s=1.0, namespace=""):
     """Write the session bag to `out`; returns its metadata."""
     from ..core import keyframe as kfm
+    from ..ros.cdr import Float64ArrayEncoder
+    from ..ros.local_model import LOCAL_MODEL_FIELDS
+    local_enc = Float64ArrayEncoder(",".join(LOCAL_MODEL_FIELDS), len(LOCAL_MODEL_FIELDS))
     from ..core.scene import resolve_scene_path
     from . import session
     from builtin_interfaces.msg import Time
@@ -155,6 +160,11 @@ def make_sample_session(out, scene="sphere", seconds=2.0, mesh_hz=5.0, overwrite
             sim.step(1)
             force = sim.probe_force
             w.write(T("/probe/wrench"), wrench(tk, "world", force), tk + 100_000)
+            active, nrm, depth, _f = sim.contact_info()
+            w.write(T("/probe/local_model"), local_enc.encode((
+                float(tk // 1_000_000_000), float(tk % 1_000_000_000), 1.0 if active else 0.0,
+                *(float(v) for v in centre), *(float(v) for v in force), *(float(v) for v in nrm), float(depth),
+                float(sim.scene.contact.max_speed))), tk + 120_000)
             if k == 1 or (k >= kf_next and kfm.due(sim)):
                 kf_next = k + kf_every
                 node = (k, tk // 1_000_000_000, tk % 1_000_000_000, 0, 1,

@@ -19,11 +19,17 @@ it plays):
   wait_for_subscribers_s (double)  wait up to S s until every played topic has a subscriber
   wait_acked_s (double)      at the end, wait up to S s until reliable subscribers acknowledged
                              every message (default 5)
+  skip_corrupt (bool)        play a bag with damaged chunks, leaving them out (default false:
+                             refuse it)
 
 Messages are published as the serialized bytes stored in the bag (no deserialisation), each at
 wall time start + (log_time - bag_start) / rate. Publishers offer the recorded QoS
 (reliability, durability) with a local keep_last history. A bag that is missing, truncated
-(run `deform-sim bag repair`) or not a bag exits 2 with a one-line error. It logs ``ready:``
+(run `deform-sim bag repair`) or not a bag exits 2 with a one-line error. Before the first
+message is published, every chunk the playback will read (log times from the start offset on)
+is checked (decompression, size, CRC, records: BagReader.verify): a bag with a damaged chunk is
+refused (exit 2, the chunks named), or with ``skip_corrupt`` played without those chunks, said
+in a warning that names them; no message of a damaged chunk is ever published. It logs ``ready:``
 when the first pass starts; SIGINT or SIGTERM ends the playback within ~50 ms and exits 0 (the
 signals only set a flag: deform_sim_ros.ros.shutdown).
 """
@@ -90,6 +96,7 @@ def _cli(argv):
     ap.add_argument("--delay", dest="delay_s", type=float, default=0.0)
     ap.add_argument("--wait-for-subscribers", dest="wait_for_subscribers_s", type=float, default=0.0)
     ap.add_argument("--wait-acked", dest="wait_acked_s", type=float, default=5.0)
+    ap.add_argument("--skip-corrupt", dest="skip_corrupt", action="store_true")
     return ap.parse_args(argv)
 
 
@@ -137,6 +144,7 @@ class Playback:
             self._clock_msg = Clock()
             self.clock_pub = node.create_publisher(Clock, "/clock", rqos.QoSProfile(depth=10))
         self.counts = {n: 0 for n in self.publishers}
+        self.skip_corrupt = False            # set by Player._verify when the user asked for it
         self.running = node.context.ok      # False ends the playback (main(): also on SIGINT/SIGTERM)
 
     def wait_for_subscribers(self, timeout_s: float) -> bool:
@@ -179,7 +187,7 @@ class Playback:
         wall0 = time.monotonic_ns()
         self._next_clock = wall0
         pubs, counts, ok = self.publishers, self.counts, self.running
-        for m in self.reader.messages(topics=list(pubs), start_ns=self.start_ns):
+        for m in self.reader.messages(topics=list(pubs), start_ns=self.start_ns, skip_corrupt=self.skip_corrupt):
             target = wall0 + int((m.log_time_ns - self.start_ns) / self.rate)
             self._sleep_until(target, wall0)
             if not ok():
@@ -228,7 +236,7 @@ class Player(Node):
                               ("clock", opts.clock), ("clock_rate_hz", opts.clock_rate_hz),
                               ("delay_s", opts.delay_s),
                               ("wait_for_subscribers_s", opts.wait_for_subscribers_s),
-                              ("wait_acked_s", opts.wait_acked_s)):
+                              ("wait_acked_s", opts.wait_acked_s), ("skip_corrupt", opts.skip_corrupt)):
             values[name] = self.declare_parameter(name, default, _read_only()).value
         for name, default in (("topics", opts.topics), ("remap", opts.remap)):
             self.declare_parameter(name, default if default else Parameter.Type.STRING_ARRAY, _read_only())
@@ -250,6 +258,23 @@ class Player(Node):
                                  start_offset_s=float(values["start_offset_s"]), loop=values["loop"],
                                  topics=values["topics"], remap=parse_remaps(values["remap"], resolve),
                                  clock=values["clock"], clock_rate_hz=float(values["clock_rate_hz"]))
+        self._verify(reader, bool(values["skip_corrupt"]))
+
+    def _verify(self, reader, skip: bool) -> None:
+        """Check every chunk the playback will read before anything is published."""
+        from ..bag.info import describe_bad_chunk
+        start = self.playback.start_ns
+        bad = [c for c in reader.verify() if c["end_ns"] is None or c["end_ns"] >= start]
+        if not bad:
+            return
+        names = "; ".join(describe_bad_chunk(c) for c in bad)
+        if not skip:
+            raise PlayerError(f"{reader.path}: {len(bad)} damaged chunk(s) in the range to play ({names}); "
+                              f"nothing was published. `deform-sim bag repair {reader.path}` keeps every good "
+                              "chunk, or play with --skip-corrupt (-p skip_corrupt:=true)")
+        self.playback.skip_corrupt = True
+        self.get_logger().warning(f"skip_corrupt: playing only the chunks that pass their check; left out "
+                                  f"{len(bad)} damaged chunk(s), {sum(c['messages'] for c in bad)} messages: {names}")
 
     def play(self) -> None:
         """Wait for subscribers / the delay, play (every pass), wait for the acknowledgements."""
