@@ -133,12 +133,13 @@ def test_corrupt_chunk_is_a_clear_error(tmp_path):
     mcap.write_bytes(bytes(data))
     with pytest.raises(BagCorruptError, match=rf"c_0.mcap at byte {start}: chunk"):
         list(BagReader(path).messages())
-    r = _cli("info", str(path))  # info reads metadata.yaml only: still fine
-    assert r.returncode == 0
+    r = _cli("info", str(path))  # info checks every chunk (issue 19): names the bad one, exit 1
+    assert r.returncode == 1 and "Traceback" not in r.stderr
+    assert f"chunk at byte {start}" in r.stdout and "Corrupt:" in r.stdout
     (path / "metadata.yaml").unlink()
     r = _cli("info", str(path))
-    assert r.returncode == 2 and "Traceback" not in r.stderr
-    assert f"at byte {start}: chunk" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert r.returncode == 1 and "Traceback" not in r.stderr
+    assert f"chunk at byte {start}" in r.stdout and len(r.stderr.strip().splitlines()) == 1
 
 
 def test_damaged_record_length_in_a_closed_file_is_corrupt_not_truncated(tmp_path):

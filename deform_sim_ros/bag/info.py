@@ -67,7 +67,7 @@ def format_info(reader: BagReader, bad_chunks=None) -> str:
     if bad_chunks:
         n = sum(c["messages"] for c in bad_chunks)
         rows = [f"{len(bad_chunks)} chunk(s) fail their check; their {n} messages cannot be trusted "
-                "(counts above include them)"] + [describe_bad_chunk(c) for c in bad_chunks]
+                "(`deform-sim bag repair` keeps every other chunk)"] + [describe_bad_chunk(c) for c in bad_chunks]
         lines.append("Corrupt:           " + rows[0])
         lines += [" " * _INDENT + r for r in rows[1:]]
     return "\n".join(lines) + "\n"

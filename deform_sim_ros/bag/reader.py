@@ -473,7 +473,8 @@ class BagReader:
                               (stats.message_end_time - stats.message_start_time) if n else 0, n)
                 return {"file": fi, "complete": True, "truncated_at": None, "size": size,
                         "repair": repair_rec}
-        scan = McapScan(path)  # no footer (or no statistics): count the records
+        scan = McapScan(path, skip_corrupt=True)  # no footer (or no statistics): count the records
+        # (of the chunks that pass their check: BagReader.verify names the others)
         f_first, f_last, count = self._count_records(scan, path, topics)
         fi = FileInfo(path.name, f_first or 0, (f_last - f_first) if f_first is not None else 0, count)
         return {"file": fi, "complete": scan.complete, "truncated_at": scan.truncated_at, "size": size,

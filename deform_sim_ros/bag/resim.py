@@ -355,6 +355,12 @@ def resimulate(bag, scene=None, tolerance=1e-9, namespace=None) -> ResimResult:
     holes = []                      # (first uncertain step, step resumed at or None)
     diffs, compared_steps = [], []
     s = s0
+    if start_kf is not None and s0 in recorded:      # the keyframe's own step: its force is the state's
+        d = float(np.linalg.norm(sim.probe_force - np.asarray(recorded[s0])))
+        diffs.append(d)
+        compared_steps.append(s0)
+        if d > tolerance:
+            first_bad = s0
 
     def certain(k):
         if local:
@@ -404,6 +410,7 @@ def resimulate(bag, scene=None, tolerance=1e-9, namespace=None) -> ResimResult:
     if not diffs:
         raise ResimError(f"{bag}: no recorded wrench after the start ({start}) with certain inputs to compare")
     diffs = np.asarray(diffs)
+    compared_range = (compared_steps[0], compared_steps[-1])
     skipped = 0
     for h0, h1 in holes:
         end = h1 if h1 is not None else max(recorded)
@@ -415,14 +422,13 @@ def resimulate(bag, scene=None, tolerance=1e-9, namespace=None) -> ResimResult:
                         "comparison ends there (the bag is cut or stops)"))
     if holes and holes[-1][1] is None:
         tail = sum(1 for k in recorded if k >= holes[-1][0])
-    expected = len(range(s0 + n_sub, last + 1, n_sub)) - sum(
+    expected = len(range(compared_range[0], last + 1, n_sub)) - sum(
         len(range(h0, h1 + 1, n_sub)) for h0, h1 in holes if h1 is not None)
     missing = max(expected - len(diffs), 0)
     if missing:
         notes.append(f"{missing} of {expected} ticks in the compared range have no recorded wrench (not compared)")
-    compared_range = (compared_steps[0], compared_steps[-1])
     return ResimResult(bag=str(bag), scene=str(scene_name), method=str(sim.scene.integrator.method),
-                       dt=sim.dt, steps=last - s0, compared=len(diffs), max_diff=float(diffs.max()),
+                       dt=sim.dt, steps=compared_range[1] - compared_range[0] + 1, compared=len(diffs), max_diff=float(diffs.max()),
                        rms_diff=float(np.sqrt(np.mean(diffs ** 2))), tolerance=float(tolerance),
                        approximate=approximate, first_mismatch_step=first_bad, notes=notes,
                        incomplete=incomplete, diffs=diffs, namespace=ns, scene_source=source, start=start,
