@@ -2,8 +2,10 @@
 for bit; the bag carries the scene; resim starts at any keyframe, in any namespace, over cut,
 damaged or holed bags, and says what it compared."""
 import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -244,3 +246,45 @@ def test_bag_info_repair_and_player_on_a_bit_flipped_bag(sample, tmp_path, ros_e
     assert sum(1 for _ in BagReader(bad).messages()) == total - chunks[0]["messages"]
     r = resimulate(bad)
     assert r.ok and r.max_diff == 0.0
+
+
+@pytest.mark.timeout(400)
+def test_live_a_late_recorder_in_a_namespace_killed_and_repaired_resims_exactly(launch, tmp_path, ros_env):
+    """The issue's sessions on the real graph: sim_node, probe_node and operator_demo under
+    /robot1; the recorder (default topics, its own namespace) starts mid-press, is SIGKILLed;
+    after `bag repair`, resim finds the namespace and the scene in the bag, starts from its
+    first keyframe and is SAME over every step whose input the bag holds; a second recorder
+    stopped with SIGINT records the recorder's loss count, which resim reports."""
+    ns = "__ns:=/robot1"
+    sim = launch("sim_node", "-r", ns, params={"mesh_rate_hz": 5.0, "keyframe_period_s": 0.5})
+    sim.wait_for_log("ready", 180)
+    launch("probe_node", "-r", ns)
+    launch("operator_demo", "-r", ns, params={"motion": "press", "period": 1.5})
+    time.sleep(3.0)                                         # the session is under way
+    killed, closed = tmp_path / "killed", tmp_path / "closed"
+    rec = launch("recorder", "-r", ns, params={"output": str(killed)}, log_name="rec_killed")
+    rec2 = launch("recorder", "-r", ns, "-r", "__node:=recorder2", params={"output": str(closed)},
+                  log_name="rec_closed")
+    rec.wait_for_log("matched /robot1/deformable/keyframe", 120)
+    rec2.wait_for_log("matched /robot1/deformable/keyframe", 120)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:                       # three keyframes in the cut file
+        time.sleep(1.0)
+        try:
+            if sum(1 for _ in BagReader(killed).messages(topics=["/robot1/deformable/keyframe"])) >= 3:
+                break
+        except Exception:  # noqa: BLE001 - the first chunk may not be written yet
+            pass
+    rec.stop(signal.SIGKILL)
+    assert rec2.stop(signal.SIGINT, timeout=60) == 0, rec2.text()[-2000:]
+    assert not (killed / "metadata.yaml").exists()
+    assert _cli("repair", str(killed)).returncode == 0
+    out = _cli("resim", str(killed))
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "namespace /robot1" in out.stdout and "from the bag's /robot1/deformable/scene" in out.stdout
+    assert "from the keyframe at step" in out.stdout and "SAME" in out.stdout
+    r = resimulate(killed)
+    assert r.max_diff == 0.0 and r.compared > 500
+    r2 = resimulate(closed)
+    assert r2.ok and r2.max_diff == 0.0 and "/robot1/probe/wrench" in r2.dds_lost, r2.report()
+    assert "lost before it took them" in r2.report()
