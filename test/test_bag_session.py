@@ -122,10 +122,10 @@ def test_keyframe_and_scene_messages_round_trip():
 def test_resim_takes_the_scene_from_the_bag_and_checks_every_keyframe(sample):
     r = resimulate(sample)
     assert r.ok and r.max_diff == 0.0 and r.missing == 0
-    assert r.start.startswith("the keyframe at step 1") and (r.first_step, r.last_step) == (2, 900)
+    assert r.start.startswith("the keyframe at step 1") and (r.first_step, r.last_step) == (1, 900)
     assert r.keyframes_checked == 4 and "sha256" in r.scene_source and r.local_inputs
     out = _cli("resim", str(sample))
-    assert out.returncode == 0 and "SAME" in out.stdout and "compared sim_node steps 2..900" in out.stdout
+    assert out.returncode == 0 and "SAME" in out.stdout and "compared sim_node steps 1..900" in out.stdout
 
 
 def test_a_recording_started_late_resims_exactly_from_its_first_keyframe(sample, tmp_path):
@@ -136,7 +136,7 @@ def test_a_recording_started_late_resims_exactly_from_its_first_keyframe(sample,
           custom_data={})
     r = resimulate(late)
     assert r.ok and r.max_diff == 0.0 and r.compared > 400
-    assert r.start.startswith("the keyframe at step ") and 350 < r.first_step - 1 <= 550
+    assert r.start.startswith("the keyframe at step ") and 350 < r.first_step <= 550
     forces = [np.linalg.norm(v) for v in r.diffs]  # the probe was pressing: not a trivial rest compare
     assert r.compared == len(forces)
 
@@ -166,7 +166,7 @@ def test_namespaced_bags_are_found_from_their_topics_or_named(tmp_path):
     bag = tmp_path / "ns"
     make_sample_session(bag, seconds=0.3, mesh_hz=2.0, keyframe_period_s=0.1, namespace="/robot1")
     r = resimulate(bag)
-    assert r.ok and r.namespace == "/robot1" and r.compared == 299
+    assert r.ok and r.namespace == "/robot1" and r.compared == 300
     assert resimulate(bag, namespace="robot1").ok
     with pytest.raises(ResimError, match="no /robot2/probe/wrench"):
         resimulate(bag, namespace="/robot2")
@@ -199,7 +199,7 @@ def test_a_cut_bag_is_compared_over_the_steps_it_holds_before_and_after_repair(s
     r = resimulate(cut)
     assert r.ok and r.max_diff == 0.0 and r.incomplete and 200 < r.last_step < 900
     text = r.report()
-    assert f"compared sim_node steps 2..{r.last_step}" in text and "INCOMPLETE bag" in text
+    assert f"compared sim_node steps 1..{r.last_step}" in text and "INCOMPLETE bag" in text
     out = _cli("repair", str(cut))
     assert out.returncode == 0, out.stderr
     r2 = resimulate(cut)

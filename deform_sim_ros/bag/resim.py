@@ -233,6 +233,7 @@ def resimulate(bag, scene=None, tolerance=1e-9, namespace=None) -> ResimResult:
     if keyframes:
         n_sub = keyframes[0][0]["steps_per_tick"]
     anchors = set()
+    skips = {}                      # step -> steps of stamp time skipped by the re-anchor there
     from ..ros.cdr import decode_float64_array
     for _log, data in raw["anchor"]:
         try:
@@ -242,6 +243,16 @@ def resimulate(bag, scene=None, tolerance=1e-9, namespace=None) -> ResimResult:
         if len(v) < 3:
             raise ResimError(f"{T['anchor']}: {len(v)} values; allowed: step,sec,nanosec,skipped_steps")
         anchors.add((int(v[0]), int(v[1]) * 1_000_000_000 + int(v[2])))
+        if len(v) >= 4:
+            skips[int(v[0])] = int(v[3])
+    # between two keyframes, the re-anchors in the bag must add up to the skip the keyframes
+    # state (node field skipped_steps); where they do not, some were lost and the stamps of
+    # that interval cannot be put on steps: it is not compared (resumed at its end)
+    unmapped = []
+    ks = sorted({(nd["step"], nd["skipped_steps"]) for nd, _kf, _log in keyframes})
+    for (s1, k1), (s2, k2) in zip(ks, ks[1:]):
+        if sum(m for st, m in skips.items() if s1 < st <= s2) != k2 - k1:
+            unmapped.append((s1, s2))
     for nd, _kf, _log in keyframes:
         anchors.add((nd["step"], nd["sec"] * 1_000_000_000 + nd["nanosec"]))
     anchors = sorted(anchors, key=lambda a: a[1])
@@ -363,6 +374,8 @@ def resimulate(bag, scene=None, tolerance=1e-9, namespace=None) -> ResimResult:
             first_bad = s0
 
     def certain(k):
+        if any(a < k <= b for a, b in unmapped):
+            return False
         if local:
             return k in local or sim.probe_center is None
         return k in recorded
@@ -416,7 +429,10 @@ def resimulate(bag, scene=None, tolerance=1e-9, namespace=None) -> ResimResult:
         end = h1 if h1 is not None else max(recorded)
         n = sum(1 for k in recorded if h0 <= k <= end)
         skipped += n
-        what = "its probe input (probe/local_model) is not in the bag" if local else "its wrench is not in the bag"
+        if any(a < h0 <= b for a, b in unmapped):
+            what = "re-anchors of sim_node's stamps (deformable/time_anchor) are missing from the bag there"
+        else:
+            what = "its probe input (probe/local_model) is not in the bag" if local else "its wrench is not in the bag"
         notes.append(f"steps {h0}..{end}: not compared ({n} wrenches): step {h0}'s input is uncertain ({what}); "
                      + (f"resumed from the keyframe at step {h1}" if h1 is not None else "no keyframe after it: "
                         "comparison ends there (the bag is cut or stops)"))
