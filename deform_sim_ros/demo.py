@@ -41,11 +41,15 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 SESSION_TOPICS = ["/operator/pose", "/probe/pose", "/probe/wrench", "/operator/force_feedback",
-                  "/deformable/mesh", "/deformable/probe_applied", "/deformable/time_anchor", "/diagnostics"]
+                  "/deformable/mesh", "/deformable/probe_applied", "/deformable/time_anchor", "/diagnostics",
+                  "/deformable/scene", "/deformable/keyframe", "/probe/local_model"]
+# recorded (what `bag resim` reads: docs/bags.md) but not waited for: keyframes make any start
+# re-simulable, and a scene without contact has no probe/local_model
+NOT_WAITED_FOR = {"/operator/pose", "/deformable/scene", "/deformable/keyframe", "/probe/local_model"}
 GLOBAL_TOPICS = {"/diagnostics", "/clock"}      # not moved by a namespace
 # what sim_node and probe_node publish: the recorder must be matched to these before the operator
 # starts (operator/pose is the operator's own and is picked up when it appears)
-MATCH_BEFORE_OPERATOR = [t for t in SESSION_TOPICS if t != "/operator/pose"]
+MATCH_BEFORE_OPERATOR = [t for t in SESSION_TOPICS if t not in NOT_WAITED_FOR]
 NAMESPACE_RE = re.compile(r"^(/[A-Za-z_][A-Za-z0-9_]*)+$")
 
 
@@ -141,7 +145,7 @@ class Listener:
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PoseStamped, WrenchStamped
         from rclpy.qos import QoSProfile
-        from std_msgs.msg import Float64MultiArray
+        from std_msgs.msg import Float64MultiArray, String
         from visualization_msgs.msg import Marker
 
         from .ros import cdr
@@ -160,7 +164,8 @@ class Listener:
         types = {"/operator/pose": PoseStamped, "/probe/pose": PoseStamped, "/probe/wrench": WrenchStamped,
                  "/operator/force_feedback": WrenchStamped, "/deformable/mesh": Marker,
                  "/deformable/probe_applied": PoseStamped, "/deformable/time_anchor": Float64MultiArray,
-                 "/diagnostics": DiagnosticArray}
+                 "/diagnostics": DiagnosticArray, "/deformable/scene": String,
+                 "/deformable/keyframe": Float64MultiArray, "/probe/local_model": Float64MultiArray}
         decode = cdr.decode_stamped_vector
 
         def counter(topic):

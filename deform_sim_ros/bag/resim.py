@@ -245,6 +245,12 @@ def resimulate(bag, scene=None, tolerance=1e-9, namespace=None) -> ResimResult:
         anchors.add((int(v[0]), int(v[1]) * 1_000_000_000 + int(v[2])))
         if len(v) >= 4:
             skips[int(v[0])] = int(v[3])
+    for nd, kf, _log in keyframes:
+        anchors.add((nd["step"], nd["sec"] * 1_000_000_000 + nd["nanosec"]))
+        q = np.asarray(kf.pop("anchors", ()), dtype=np.float64).reshape(-1, 4)   # sim_node's, since the last keyframe
+        for st, sec, nsec, m in q.astype(np.int64):
+            anchors.add((int(st), int(sec) * 1_000_000_000 + int(nsec)))
+            skips[int(st)] = int(m)
     # between two keyframes, the re-anchors in the bag must add up to the skip the keyframes
     # state (node field skipped_steps); where they do not, some were lost and the stamps of
     # that interval cannot be put on steps: it is not compared (resumed at its end)
@@ -253,8 +259,6 @@ def resimulate(bag, scene=None, tolerance=1e-9, namespace=None) -> ResimResult:
     for (s1, k1), (s2, k2) in zip(ks, ks[1:]):
         if sum(m for st, m in skips.items() if s1 < st <= s2) != k2 - k1:
             unmapped.append((s1, s2))
-    for nd, _kf, _log in keyframes:
-        anchors.add((nd["step"], nd["sec"] * 1_000_000_000 + nd["nanosec"]))
     anchors = sorted(anchors, key=lambda a: a[1])
     anchor_stamps = [a[1] for a in anchors]
 
@@ -303,10 +307,9 @@ def resimulate(bag, scene=None, tolerance=1e-9, namespace=None) -> ResimResult:
     start_kf = None
     if keyframes:
         need = [t for t in (oldest_complete(app),) if t is not None]
-        w_first = min(w[0] for w in wrenches)
         for nd, kf, log_t in keyframes:
             t_k = nd["sec"] * 1_000_000_000 + nd["nanosec"]
-            if all(t_k >= t for t in need) and t_k + n_sub * dt_ns >= w_first - dt_ns / 2:
+            if all(t_k >= t for t in need):
                 start_kf = (nd, kf)
                 break
         if start_kf is None:
@@ -319,6 +322,14 @@ def resimulate(bag, scene=None, tolerance=1e-9, namespace=None) -> ResimResult:
         s = int(round(node_step(stamp)))
         recorded[s] = v[:3]
         rec_log[s] = log_t
+    if ks:          # after the last keyframe no skip total checks the anchors: steps must still increase
+        prev = None
+        for stamp, _v, _log in sorted(wrenches):
+            k = int(round(node_step(stamp)))
+            if prev is not None and k <= prev and prev > ks[-1][0]:
+                unmapped.append((ks[-1][0], 1 << 62))
+                break
+            prev = k
     if start_kf is not None:
         nd, kf = start_kf
         s0 = nd["step"]

@@ -169,7 +169,9 @@ def make_sample_session(out, scene="sphere", seconds=2.0, mesh_hz=5.0, overwrite
                 kf_next = k + kf_every
                 node = (k, tk // 1_000_000_000, tk % 1_000_000_000, 0, 1,
                         session.EVENT_START if k == 1 else session.EVENT_PERIODIC)
-                w.write(T("/deformable/keyframe"), session.encode_keyframe(node, kfm.take(sim)), tk + 150_000)
+                anchors = [(1, tk // 1_000_000_000, tk % 1_000_000_000, 0)] if k == 1 else []
+                w.write(T("/deformable/keyframe"), session.encode_keyframe(node, kfm.take(sim), {"anchors": anchors}),
+                        tk + 150_000)
             fb = -force
             norm = float(np.linalg.norm(fb))
             if norm > FEEDBACK_LIMIT_N:

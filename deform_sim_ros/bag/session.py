@@ -102,11 +102,13 @@ def decode_string(buf: bytes, topic: str = "message") -> str:
         raise BagCorruptError(f"{topic}: not a std_msgs/String ({exc})") from None
 
 
-def encode_keyframe(node: tuple, kf: dict) -> bytes:
-    """CDR of the ``deformable/keyframe`` Float64MultiArray: ``node`` (NODE_FIELDS) then the
-    sections of a core keyframe."""
+def encode_keyframe(node: tuple, kf: dict, extra: dict | None = None) -> bytes:
+    """CDR of the ``deformable/keyframe`` Float64MultiArray: ``node`` (NODE_FIELDS), the sections
+    of a core keyframe, then ``extra`` sections (sim_node: ``anchors``, the time anchors since the
+    previous keyframe as step, sec, nanosec, skipped_steps quadruples)."""
+    items = list(kf.items()) + list((extra or {}).items())
     parts = [("node", np.asarray(node, dtype=np.float64))] + [(k, np.asarray(v, dtype=np.float64).ravel())
-                                                              for k, v in kf.items()]
+                                                              for k, v in items]
     label = " ".join([KEYFRAME_LABEL] + [f"{k}:{a.size}" for k, a in parts])
     n = sum(a.size for _, a in parts)
     lb = label.encode("utf-8") + b"\x00"
@@ -120,7 +122,8 @@ def encode_keyframe(node: tuple, kf: dict) -> bytes:
 
 
 def decode_keyframe(buf: bytes, topic: str = KEYFRAME_TOPIC):
-    """(node fields dict, core keyframe dict) of a ``deformable/keyframe`` message."""
+    """(node fields dict, core keyframe dict) of a ``deformable/keyframe`` message (extra sections,
+    such as ``anchors``, are in the dict too; core.keyframe.restore ignores them)."""
     try:
         if bytes(buf[:2]) != b"\x00\x01":
             raise ValueError(f"encapsulation {bytes(buf[:2]).hex()}; allowed little-endian CDR 0001")

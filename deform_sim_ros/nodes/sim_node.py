@@ -44,7 +44,9 @@ applied at the next physics step. Publishes
 - ``deformable/keyframe`` (std_msgs/Float64MultiArray, reliable, volatile) at the first tick, after
   a reset, and every ``keyframe_period_s``: the whole simulation state after that tick (positions,
   velocities, the proxy's state, the step count: core/keyframe.py) with step s and its stamp, so
-  that a recording started at any time re-simulates bit for bit from its first keyframe. The
+  that a recording started at any time re-simulates bit for bit from its first keyframe; it also
+  carries the time anchors (below) since the previous keyframe (a late or lossy recorder may not
+  have every deformable/time_anchor message). The
   physics thread only copies the state (at the first tick from the period on where the core's
   snapshot is due, within 16 steps: the keyframe then needs no second, "last good" state); a
   thread of its own encodes and publishes it.
@@ -265,10 +267,11 @@ class SimNode(Node):
         self.pub_keyframe = self.create_publisher(Float64MultiArray, "deformable/keyframe", qos.KEYFRAME)
         self._kf_queue = queue.Queue(maxsize=4)         # (node fields, core keyframe) for the keyframe thread
         self._kf_thread = None
-        self._kf_next = None                            # step index from which the next keyframe is due
-        self._kf_period_steps = max(1, round(p.keyframe_period_s / self.sim.dt))
+        self._kf_next_ns = 0                            # stamp from which the next keyframe is due, ns
+        self._kf_period_ns = round(p.keyframe_period_s * 1e9)
         self._kf_event = 1                              # 1: first tick, 2: after a reset, 0: periodic
         self.n_keyframes = 0
+        self._kf_anchors = []                           # (step, sec, nanosec, skipped) since the last keyframe
         self.pub_local = None
         if p.publish_local_model and self.sim.has_contact:
             self.pub_local = self.create_publisher(Float64MultiArray, "probe/local_model", qos.HAPTIC_PUB)
@@ -384,16 +387,19 @@ class SimNode(Node):
 
     def _keyframe_tick(self):
         """In the physics thread, after a tick's step: copy the state when a keyframe is due (the
-        first tick, after a reset, then from every keyframe_period_s on at the first tick where
-        the core's snapshot is due)."""
+        first tick, after a reset, then from every keyframe_period_s of stamp time — ROS time,
+        honest time re-anchors included — on, at the first tick where the core's snapshot is due)."""
         from ..core import keyframe
         s = self.step_index
-        if self._kf_event == 0 and (s < self._kf_next or not keyframe.due(self.sim)):
+        t_s = self.stamp_ns(s)
+        if self._kf_event == 0 and (t_s < self._kf_next_ns or not keyframe.due(self.sim)):
             return
-        sec, nsec = self.stamp_of(s)
-        item = ((s, sec, nsec, self.stamp_skip, self.n_sub, self._kf_event), keyframe.take(self.sim))
+        sec, nsec = cdr.split_stamp(t_s)
+        item = ((s, sec, nsec, self.stamp_skip, self.n_sub, self._kf_event), keyframe.take(self.sim),
+                {"anchors": np.array(self._kf_anchors, dtype=np.float64).ravel()})
+        self._kf_anchors = []
         self._kf_event = 0
-        self._kf_next = s + self._kf_period_steps
+        self._kf_next_ns = t_s + self._kf_period_ns     # stamp time: ROS time, also when the physics lags
         try:
             self._kf_queue.put_nowait(item)
         except queue.Full:
@@ -428,6 +434,7 @@ class SimNode(Node):
 
     def _publish_anchor(self, s: int, skipped: int):
         sec, nsec = self.stamp_of(s)
+        self._kf_anchors.append((s, sec, nsec, skipped))     # the next keyframe carries them too
         self.pub_anchor.publish(self._anchor_enc.encode((float(s), float(sec), float(nsec), float(skipped))))
 
     def _keep_time(self, now_ns: int):
