@@ -20,7 +20,9 @@ Parameters (validated at start; a bad value stops the node naming it; all read-o
   poll_period_s (double)   s between takes of the queued messages (0 < s <= 0.1)
   custom_data (string[])   'key=value' pairs stored in metadata.yaml custom_data (e.g. scene=sphere)
   reorder_window_s (double) s of log time a message is held so that later-taken, earlier-received
-                           ones can go before it (0 <= s <= 10, default 0.5; see BagWriter)
+                           ones can go before it (0 <= s <= 10, default 3.0: longer than a reliable
+                           repair after Fast DDS's 3 s heartbeat takes, seen up to 2.7 s; 0.5 let
+                           148 messages out of order in 20 s on a busy machine; see BagWriter)
 
 Messages are taken serialized (`raw=True`) and written as received: no deserialisation. Log time
 (= publish time in the bag) is the receive time, ns: the DDS reception stamp (system clock), or
@@ -102,7 +104,7 @@ class Recorder(Node):
         self.declare_parameter("chunk_interval_s", 0.5, _read_only())
         self.declare_parameter("poll_period_s", 0.005, _read_only())
         self.declare_parameter("custom_data", Parameter.Type.STRING_ARRAY, _read_only())
-        self.declare_parameter("reorder_window_s", 0.5, _read_only())
+        self.declare_parameter("reorder_window_s", 3.0, _read_only())
         p = {name: self.get_parameter(name).value for name in (
             "topics", "all_topics", "output", "overwrite", "discovery_period_s", "queue_depth",
             "compression", "chunk_size", "chunk_interval_s", "poll_period_s", "reorder_window_s")}
