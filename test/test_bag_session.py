@@ -288,3 +288,32 @@ def test_live_a_late_recorder_in_a_namespace_killed_and_repaired_resims_exactly(
     r2 = resimulate(closed)
     assert r2.ok and r2.max_diff == 0.0 and "/robot1/probe/wrench" in r2.dds_lost, r2.report()
     assert "lost before it took them" in r2.report()
+
+
+def test_rosbags_reads_every_message_and_a_converted_bag_resims(sample, tmp_path):
+    """Interop: rosbags (an independent reader; optional) deserializes every message, the scene
+    and keyframes included, and a rosbags-convert round trip, which drops metadata.yaml's
+    custom_data, still re-simulates: the scene comes from the bag."""
+    pytest.importorskip("rosbags")
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    n, seen = 0, set()
+    with AnyReader([sample], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as r:
+        for conn, _t, raw in r.messages():
+            msg = r.deserialize(raw, conn.msgtype)
+            n += 1
+            seen.add(conn.topic)
+            if conn.topic == "/deformable/scene":
+                assert "scene_yaml" in msg.data
+    assert n == BagMetadata.read(sample).message_count and "/deformable/keyframe" in seen
+    exe = Path(sys.executable).with_name("rosbags-convert")
+    if not exe.exists():
+        pytest.skip("no rosbags-convert next to the interpreter")
+    conv = tmp_path / "converted"
+    out = subprocess.run([str(exe), "--src", str(sample), "--dst", str(conv), "--dst-storage", "mcap"],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert not BagMetadata.read(conv).custom_data
+    r = resimulate(conv)
+    assert r.ok and r.max_diff == 0.0 and "from the bag's /deformable/scene" in r.report()
