@@ -19,6 +19,8 @@
     device_frame: device
     wrench_command_topic: ""         # e.g. /phantom/force_feedback (geometry_msgs/Wrench); empty: off
     vector3_command_topic: ""        # e.g. /device/force_cmd (geometry_msgs/Vector3); empty: off
+    device_profile: generic          # generic | geomagic_touch | force_dimension (docs/devices.md)
+    device_namespace: ""             # the driver's namespace; "": the profile's (robot for force_dimension)
     local_model: true                # render the force per operator pose from probe/local_model
     local_model_exponent: 1.0        # F ∝ δ^p of the local model (1: measured best, ros/local_model.py)
     local_model_max_stiffness: 10000.0   # N/m, bound of its dF/dδ

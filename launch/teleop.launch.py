@@ -15,7 +15,10 @@ Arguments (``ros2 launch deform_sim_ros teleop.launch.py --show-args``):
                    config/<node>.yaml (default: none)
 - ``use_sim_time`` true: every node runs on /clock, which sim_node then publishes (its simulated
                    time, from 0) (default false)
-- ``operator``     virtual_device (closed loop, default) or operator_demo (open loop)
+- ``operator``     virtual_device (closed loop, default), operator_demo (open loop), or none (a
+                   real device drives the probe: see ``device``)
+- ``device``       probe_node's ``device_profile``: generic (operator/pose, default),
+                   geomagic_touch or force_dimension — the real driver's topics (docs/devices.md)
 - ``motion``       the operator's script: auto, press, stroke, push_flag, hold (default auto)
 - ``bag``          the recorder's output directory (default: bags/session_<UTC time>)
 
@@ -32,7 +35,8 @@ from launch_ros.actions import Node
 from launch_ros.substitutions import FindPackageShare
 
 PACKAGE = "deform_sim_ros"
-OPERATORS = ("virtual_device", "operator_demo")
+OPERATORS = ("virtual_device", "operator_demo", "none")
+DEVICES = ("generic", "geomagic_touch", "force_dimension")      # deform_sim_ros.ros.device_io.PROFILES
 
 
 def generate_launch_description():
@@ -44,6 +48,7 @@ def generate_launch_description():
     operator = LaunchConfiguration("operator")
     motion = LaunchConfiguration("motion")
     bag = LaunchConfiguration("bag")
+    device = LaunchConfiguration("device")
     config = PathJoinSubstitution([FindPackageShare(PACKAGE), "config"])
 
     def parameters(own, **values):
@@ -71,7 +76,10 @@ def generate_launch_description():
         DeclareLaunchArgument("use_sim_time", default_value="false", choices=["true", "false"],
                               description="every node on /clock, published by sim_node (simulated time)"),
         DeclareLaunchArgument("operator", default_value="virtual_device", choices=list(OPERATORS),
-                              description="virtual_device (closed loop) or operator_demo (open loop)"),
+                              description="virtual_device (closed loop), operator_demo (open loop), or none "
+                                          "(a real device: see device)"),
+        DeclareLaunchArgument("device", default_value="generic", choices=list(DEVICES),
+                              description="probe_node's device_profile: the real driver whose topics it speaks"),
         DeclareLaunchArgument("motion", default_value="auto",
                               description="operator motion: auto, press, stroke, push_flag, hold"),
         DeclareLaunchArgument("bag", default_value="",
@@ -82,7 +90,7 @@ def generate_launch_description():
              parameters=[{"output": bag, "use_sim_time": use_sim_time,
                           "custom_data": [["scene=", scene], "source=teleop.launch.py"]}]),
         node("sim_node", "sim_node.yaml", scene=scene, publish_clock=use_sim_time),
-        node("probe_node", "probe.yaml"),
+        node("probe_node", "probe.yaml", device_profile=device),
         node("virtual_device", "virtual_device.yaml", IfCondition(EqualsSubstitution(operator, "virtual_device")),
              scene=scene, motion=motion),
         node("operator_demo", "operator_demo.yaml", IfCondition(EqualsSubstitution(operator, "operator_demo")),

@@ -15,8 +15,14 @@ Pose path: each accepted operator pose is mapped (scale, rotation, offset, works
 published at once, keeping the operator's header stamp. Rejected (deform_sim_ros.ros.pose_guard):
 NaN/Inf components, a non-unit quaternion, a frame_id other than ``device_frame`` (or empty),
 and jumps faster than ``max_speed_mps`` by receive time; a lasting offset is re-acquired by moving
-the probe towards the device at ``reacquire_speed_mps``. Warned once per cause, counted in
-/diagnostics, never passed on.
+the probe towards the device at ``reacquire_speed_mps``. Logged at most once a second per cause
+(deform_sim_ros.ros.quiet_log), every one counted in /diagnostics, never passed on.
+
+Real drivers (deform_sim_ros.ros.device_io, docs/devices.md): ``device_profile`` geomagic_touch
+takes the driver's ``pose`` (PoseStamped) instead of ``operator/pose`` and also sends the feedback
+on its ``force_command`` (WrenchStamped); force_dimension takes ``robot/feedback/position``
+(Point, stamped with its receive time) and ``robot/feedback/velocity`` (Vector3) and sends
+``robot/command/force`` (Vector3); ``device_namespace`` moves them.
 
 Parameters are live (``ros2 param set``): the mapping (scale, offset, rotation, workspace), the
 force shaping (force_scale, max_force_n, max_force_rate_n_per_s), the guard (max_speed_mps),
@@ -53,12 +59,13 @@ from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import SetBool
 
-from ..ros import cdr, qos
+from ..ros import cdr, device_io, qos
 from ..ros import params as P
 from ..ros.executor import EXECUTORS, main_exit
 from ..ros.feedback import ForceShaper
 from ..ros.local_model import LOCAL_MODEL_FIELDS, LocalContactModel
 from ..ros.pose_guard import PoseGuard
+from ..ros.quiet_log import QuietLog
 from ..ros.rate import RateLoop
 from ..ros.teleop import TeleopMap, quat_from_rpy
 
@@ -98,6 +105,7 @@ SPEC = [
     P.Param("vector3_command_topic", "",
             "also publish the feedback force as geometry_msgs/Vector3 here (empty: off)",
             read_only="the driver publishers are created at start-up"),
+    *device_io.PARAMS,
     P.Param("local_model", True, "render the force at every operator pose from sim_node's probe/local_model "
             "(force at transport speed; false, or no local model received: feedback on every probe/wrench)"),
     P.Param("local_model_exponent", 1.0, "power law F ∝ δ^p of the local model (ros/local_model.py)", "",
@@ -136,6 +144,7 @@ class ProbeNode(Node):
         p = self.p = P.declare(self, SPEC)
         check_mapping(p)
         self.executor_kind = p.executor
+        self.log = QuietLog(self.get_logger())      # ≤ 1 line per cause per second; counts in /diagnostics
         self.map = TeleopMap(p.scale, p.offset, rotation_of(p), p.workspace_min, p.workspace_max)
         self.guard = PoseGuard(p.max_speed_mps, p.device_frame, p.reacquire_speed_mps, p.reacquire_hold_s)
         self.shaper = ForceShaper(p.force_scale, p.max_force_n, p.max_force_rate_n_per_s)
@@ -161,8 +170,9 @@ class ProbeNode(Node):
         self.pub_vec_cmd = (self.create_publisher(Vector3, p.vector3_command_topic, qos.HAPTIC_PUB)
                             if p.vector3_command_topic else None)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", qos.DIAGNOSTICS)
-        self.create_subscription(PoseStamped, "operator/pose", self._on_operator_pose,
-                                 qos.HAPTIC_SUB, raw=True)
+        # the device's pose (and velocity) in, its force command out: the profile's topics
+        self.device = device_io.DeviceIO(self, p.device_profile, p.device_namespace, self._on_operator_pose,
+                                         self.log, qos.HAPTIC_SUB, qos.HAPTIC_PUB)
         self.create_subscription(WrenchStamped, "probe/wrench", self._on_wrench, qos.HAPTIC_SUB, raw=True)
         self.create_subscription(Float64MultiArray, "probe/local_model", self._on_local_model,
                                  qos.HAPTIC_SUB, raw=True)
@@ -202,7 +212,8 @@ class ProbeNode(Node):
         self._diag.start()
         self.get_logger().info(
             f"ready: scale {self.p.scale}, offset {self.p.offset} m, max force {self.p.max_force_n} N, "
-            f"stale after {self.p.stale_timeout_s} s, max speed {self.p.max_speed_mps} m/s")
+            f"stale after {self.p.stale_timeout_s} s, max speed {self.p.max_speed_mps} m/s; "
+            f"{self.device.describe()}")
 
     def close(self):
         for loop in (self._watchdog, self._diag):   # both asked first: their last ticks overlap
@@ -220,16 +231,16 @@ class ProbeNode(Node):
         try:
             sec, nsec, fid, v = cdr.decode_stamped_vector(buf, 7)
         except ValueError as e:
-            self.get_logger().error(f"/operator/pose: {e}", throttle_duration_sec=1.0)
+            self.log.error("bad_pose", f"{self.device.topics.pose}: {e}")
             return
         self.n["poses"] += 1
         with self._lock:
             pos, reason = self.guard.filter(v[0:3], v[3:7], now, fid)
         if pos is None:
-            if self.guard.new_cause:                # once per cause; /diagnostics counts them all
-                self.get_logger().warning(
-                    f"/operator/pose rejected ({reason}): frame {fid!r}, position {v[0:3]}, orientation "
-                    f"{v[3:7]}; further ones of this cause are counted in /diagnostics, not logged")
+            self.log.warning(f"rejected_{reason}",      # ≤ 1 line a second per reason; /diagnostics counts all
+                             f"{self.device.topics.pose} rejected ({reason}): frame {fid!r}, position {v[0:3]}, "
+                             f"orientation {v[3:7]} (expected frame {self.p.device_frame!r} or '', finite "
+                             f"values, a unit quaternion, at most {self.p.max_speed_mps} m/s)")
             return
         with self._lock:
             self._last_pose_rx = now
@@ -264,7 +275,7 @@ class ProbeNode(Node):
                                  f"({','.join(LOCAL_MODEL_FIELDS)})")
         except ValueError as e:
             self.n["bad_model"] += 1
-            self.get_logger().error(f"/probe/local_model: {e}", throttle_duration_sec=1.0)
+            self.log.error("bad_local_model", f"probe/local_model: {e}")
             return
         self.n["models"] += 1
         with self._lock:
@@ -284,7 +295,7 @@ class ProbeNode(Node):
         try:
             sec, nsec, _fid, v = cdr.decode_stamped_vector(buf, 6)
         except ValueError as e:
-            self.get_logger().error(f"/probe/wrench: {e}", throttle_duration_sec=1.0)
+            self.log.error("bad_wrench", f"probe/wrench: {e}")
             return
         self.n["wrenches"] += 1
         with self._lock:
@@ -303,7 +314,9 @@ class ProbeNode(Node):
             self._send_feedback((sec, nsec), f, now)
 
     def _send_feedback(self, stamp, f, now):
-        self.pub_fb.publish(self._fb_enc.encode(stamp, (f[0], f[1], f[2], 0.0, 0.0, 0.0)))
+        buf = self._fb_enc.encode(stamp, (f[0], f[1], f[2], 0.0, 0.0, 0.0))
+        self.pub_fb.publish(buf)
+        self.device.send(buf, f)                # the driver's command topic, if the profile has one
         self._last_feedback_tx = now
         self.n["feedback"] += 1
         mag = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
@@ -321,8 +334,7 @@ class ProbeNode(Node):
             stale = self._stale_now(now)
             if stale and not self._stale:
                 self.n["stale_events"] += 1
-                self.get_logger().warning("input stale or clutch disengaged: force feedback zero, probe holds",
-                                          throttle_duration_sec=1.0)
+                self.log.warning("stale", "input stale or clutch disengaged: force feedback zero, probe holds")
             self._stale = stale
             # while stale, keep the device commanded to zero even if no wrench arrives
             if stale and now - self._last_feedback_tx >= 1.0 / self.p.watchdog_rate_hz:
@@ -347,7 +359,7 @@ class ProbeNode(Node):
             self._publish_diagnostics()
         except Exception as e:  # noqa: BLE001 - a report is lost, the node goes on
             if self.context.ok():
-                self.get_logger().error(f"/diagnostics: {type(e).__name__}: {e}", throttle_duration_sec=10.0)
+                self.log.error("diagnostics", f"/diagnostics: {type(e).__name__}: {e}")
 
     def _publish_diagnostics(self):
         rej = dict(self.guard.rejected)
@@ -373,6 +385,7 @@ class ProbeNode(Node):
             "feedback_source": "local_model" if self._rendering(time.monotonic()) else "wrench",
             "local_models_received": self.n["models"], "bad_local_models": self.n["bad_model"],
             "rendered_feedback": self.n["rendered"],
+            **self.device.diagnostics(), **self.log.diagnostics(),
         }
         st.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
         arr = DiagnosticArray(status=[st])

@@ -235,19 +235,54 @@ def decode_stamped_vector(buf: bytes, n_float64: int) -> tuple[int, int, str, tu
     used by subscriptions taken with ``raw=True`` on the 1 kHz path. Raises ValueError if the
     buffer is not little-endian CDR of that shape.
     """
-    if len(buf) < 16 or buf[0] != 0 or buf[1] != 1:
-        raise ValueError(f"CDR buffer: got encapsulation {bytes(buf[:4])!r}; allowed: little-endian CDR (00 01)")
+    what = _STAMPED_NAMES.get(n_float64, f"header + {n_float64} float64")
+    check_encapsulation(buf, 16, what)
+    sec, nanosec, slen = struct.unpack_from("<iII", buf, 4)
+    if slen == 0 or 16 + slen > len(buf):
+        raise ValueError(f"CDR {what}: frame_id length {slen} does not fit the {len(buf)}-byte buffer "
+                         f"(needs {16 + max(slen, 1)} bytes or more)")
     try:
-        sec, nanosec, slen = struct.unpack_from("<iII", buf, 4)
-        if slen == 0 or 16 + slen > len(buf):
-            raise ValueError(f"CDR buffer: frame_id length {slen} does not fit {len(buf)} bytes")
         frame_id = bytes(buf[16:16 + slen - 1]).decode("utf-8")
-        off = 12 + slen
-        off += (-off) % 8
-        values = struct.unpack_from(f"<{n_float64}d", buf, 4 + off)
-    except struct.error as e:
-        raise ValueError(f"CDR buffer too short for {n_float64} float64 values: {e}") from None
+    except UnicodeDecodeError as e:
+        raise ValueError(f"CDR {what}: frame_id is not UTF-8 ({e})") from None
+    off = 12 + slen
+    off += (-off) % 8
+    need = 4 + off + 8 * n_float64
+    if len(buf) < need:
+        raise ValueError(f"CDR {what}: buffer too short: {len(buf)} bytes; {need} needed for the header "
+                         f"(frame_id of {slen - 1} bytes) and {n_float64} float64 values")
+    values = struct.unpack_from(f"<{n_float64}d", buf, 4 + off)
     return sec, nanosec, frame_id, values
+
+
+_STAMPED_NAMES = {6: "WrenchStamped", 7: "PoseStamped"}
+
+
+def check_encapsulation(buf: bytes, min_len: int, what: str) -> None:
+    """ValueError unless ``buf`` is at least ``min_len`` bytes of little-endian plain CDR.
+
+    The length is judged first: a buffer too short for the message says so, with both lengths
+    (it is not an encapsulation problem even when its first bytes are ``00 01 00 00``)."""
+    if len(buf) < min_len:
+        raise ValueError(f"CDR {what}: buffer too short: {len(buf)} bytes; a {what} needs at least {min_len}")
+    if buf[0] != 0 or buf[1] != 1:
+        raise ValueError(f"CDR {what}: encapsulation {bytes(buf[:2]).hex(' ')}; allowed: 00 01 "
+                         f"(little-endian plain CDR, what rmw_fastrtps and rmw_cyclonedds send)")
+
+
+def decode_xyz(buf: bytes, what: str = "Point") -> tuple[float, float, float]:
+    """(x, y, z) of a serialized ``geometry_msgs/Point`` or ``Vector3`` (three float64 right after
+    the 4-byte encapsulation: 28 bytes); ValueError naming the type and the lengths otherwise."""
+    check_encapsulation(buf, 28, what)
+    return struct.unpack_from("<3d", buf, 4)
+
+
+_XYZ = struct.Struct("<4s3d")
+
+
+def encode_xyz(x: float, y: float, z: float) -> bytes:
+    """Serialized ``geometry_msgs/Vector3`` (or Point): the encapsulation and three float64."""
+    return _XYZ.pack(ENCAPSULATION_CDR_LE, x, y, z)
 
 
 class Float64ArrayEncoder:
@@ -279,8 +314,7 @@ class Float64ArrayEncoder:
 def decode_float64_array(buf: bytes) -> tuple[list[str], tuple[float, ...]]:
     """(dimension labels, data) of a serialized ``std_msgs/Float64MultiArray``; ValueError if the
     buffer is not little-endian CDR of that type."""
-    if len(buf) < 16 or buf[0] != 0 or buf[1] != 1:
-        raise ValueError(f"CDR buffer: got encapsulation {bytes(buf[:4])!r}; allowed: little-endian CDR (00 01)")
+    check_encapsulation(buf, 16, "Float64MultiArray")
     try:
         off = 4
         (ndim,) = struct.unpack_from("<I", buf, off)
@@ -304,6 +338,7 @@ def decode_float64_array(buf: bytes) -> tuple[list[str], tuple[float, ...]]:
         if off + 8 * n > len(buf):
             raise ValueError(f"Float64MultiArray: {n} values do not fit {len(buf)} bytes")
         data = struct.unpack_from(f"<{n}d", buf, off)
-    except struct.error as e:
-        raise ValueError(f"CDR buffer too short for a Float64MultiArray: {e}") from None
+    except struct.error:
+        raise ValueError(f"CDR Float64MultiArray: buffer too short: {len(buf)} bytes end inside the "
+                         f"field at byte {off}") from None
     return labels, data
