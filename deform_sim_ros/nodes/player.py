@@ -44,6 +44,7 @@ from rosgraph_msgs.msg import Clock
 
 from ..bag import BagError, BagReader
 from ..bag import qos as bag_qos
+from ..ros import params as P
 from ..ros import shutdown
 from .recorder import message_class
 
@@ -236,6 +237,11 @@ class Player(Node):
                 values[name] = list(self.get_parameter(name).value or [])
             except ParameterUninitializedException:
                 values[name] = []
+        try:                # a typo in a -p or in this node's block of a params file stops it, named
+            P.reject_unknown_overrides(self, self._parameters)
+        except P.ParameterError as exc:
+            raise PlayerError(str(exc)) from None
+        P.guard_unknown_names(self)     # and `ros2 param set` of an unknown name says which names exist
         if not values["bag"]:
             raise PlayerError("bag: not given (player BAG, or --ros-args -p bag:=DIR)")
         # relative names in the filter and the remaps resolve against the player's namespace

@@ -50,7 +50,9 @@ from rclpy.parameter import Parameter
 
 from ..bag import BagError, BagWriter
 from ..bag import qos as bag_qos
+from ..ros import params as P
 from ..ros import shutdown
+from ..ros.quiet_log import QuietLog
 
 DEFAULT_TOPICS = ["operator/pose", "probe/pose", "probe/wrench", "operator/force_feedback",
                   "deformable/mesh", "/diagnostics", "deformable/probe_applied", "deformable/time_anchor"]      # relative: resolved in the node's namespace
@@ -100,6 +102,12 @@ class Recorder(Node):
         self.declare_parameter("poll_period_s", 0.005, _read_only())
         self.declare_parameter("custom_data", Parameter.Type.STRING_ARRAY, _read_only())
         self.declare_parameter("reorder_window_s", 0.5, _read_only())
+        try:                # a typo in a -p or in this node's block of a params file stops it, named
+            P.reject_unknown_overrides(self, self._parameters)
+        except P.ParameterError as exc:
+            raise ParameterError(str(exc)) from None
+        P.guard_unknown_names(self)     # and `ros2 param set` of an unknown name says which names exist
+        self._log = QuietLog(self.get_logger())
         p = {name: self.get_parameter(name).value for name in (
             "topics", "all_topics", "output", "overwrite", "discovery_period_s", "queue_depth",
             "compression", "chunk_size", "chunk_interval_s", "poll_period_s", "reorder_window_s")}
@@ -242,12 +250,12 @@ class Recorder(Node):
         for t, _i, topic, data in taken:
             write(topic, data, t, t)
         late = self.writer.out_of_order_messages
-        if late > self._out_of_order_reported:
-            self._out_of_order_reported = late
-            self.get_logger().warning(
-                f"{late} message(s) so far came after their place in the file (later than "
-                f"reorder_window_s {self._reorder_window_s} s and the open chunk) and were "
-                "written out of log-time order; a larger reorder_window_s avoids that")
+        if late > self._out_of_order_reported:           # polled every 5 ms: ≤ 1 line a second
+            if self._log.warning("out_of_order",
+                                 f"{late} message(s) so far came after their place in the file (later than "
+                                 f"reorder_window_s {self._reorder_window_s} s and the open chunk) and were "
+                                 "written out of log-time order; a larger reorder_window_s avoids that"):
+                self._out_of_order_reported = late
 
     def _report_matches(self):
         """Log "matched TOPIC" once a subscription is matched to a publisher: from then on that

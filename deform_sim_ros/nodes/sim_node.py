@@ -88,6 +88,7 @@ from ..ros.mesh_process import MeshProcess
 from ..ros.rate import RateLoop
 from ..ros.stats import Ring
 from ..ros.local_model import LOCAL_MODEL_FIELDS
+from ..ros.quiet_log import QuietLog
 
 MESH_PROCESS_MIN_TRIANGLES = 20000   # mesh_publisher 'auto': a child process from this many triangles
 
@@ -169,6 +170,7 @@ class SimNode(Node):
     def __init__(self):
         super().__init__("sim_node")
         p = self.p = P.declare(self, SPEC)
+        self.log = QuietLog(self.get_logger())      # ≤ 1 line per cause per second; counts in /diagnostics
         self.executor_kind = p.executor
         self.sim = _load(p.scene)
         from ..core import SimulationDiverged  # loaded by _load
@@ -376,14 +378,13 @@ class SimNode(Node):
         try:
             _sec, _nsec, frame, v = cdr.decode_stamped_vector(buf, 7)
         except ValueError as e:
-            self.get_logger().error(f"/probe/pose: {e}", throttle_duration_sec=1.0)
+            self.log.error("bad_probe_pose", f"probe/pose: {e}")
             return
         c = (v[0], v[1], v[2])
         if not all(math.isfinite(x) for x in c) or frame not in ("", self.p.world_frame):
             self.n_bad_pose += 1
-            self.get_logger().warning(
-                f"/probe/pose ignored: centre {c} in frame {frame!r} (need finite, frame "
-                f"{self.p.world_frame!r})", throttle_duration_sec=1.0)
+            self.log.warning("rejected_probe_pose", f"probe/pose ignored: centre {c} in frame {frame!r} "
+                             f"(expected finite values in frame {self.p.world_frame!r} or '')")
             return
         with self._lock:
             self._latest = c
@@ -464,8 +465,8 @@ class SimNode(Node):
         self.n_diverged += 1
         self.last_divergence = str(e)
         self._t_diverged = time.monotonic()
-        self.get_logger().error(f"step {self.step_index + self.n_sub}: {e}; zero wrench published, "
-                                f"continuing from the restored state", throttle_duration_sec=1.0)
+        self.log.error("diverged", f"step {self.step_index + self.n_sub}: {e}; zero wrench published, "
+                       f"continuing from the restored state")
 
     def _safe_force(self, fx, fy, fz):
         """Finite, |f| ≤ max_wrench_n; (fx, fy, fz, 0, 0, 0)."""
@@ -536,7 +537,7 @@ class SimNode(Node):
             self._publish_diagnostics()
         except Exception as e:  # noqa: BLE001 - a report is lost, the node goes on
             if self.context.ok():
-                self.get_logger().error(f"/diagnostics: {type(e).__name__}: {e}", throttle_duration_sec=10.0)
+                self.log.error("diagnostics", f"/diagnostics: {type(e).__name__}: {e}")
 
     def _publish_diagnostics(self):
         self._state_ready.clear()
@@ -605,6 +606,7 @@ class SimNode(Node):
             "mesh_frames_dropped": 0 if self._mesh_proc is None else self._mesh_proc.dropped,
             "mesh_process_restarts": 0 if self._mesh_proc is None else self._mesh_restarts,
             "triangles": len(self.sim.faces), "realtime": lp.realtime,
+            **self.log.diagnostics(),
         }
         sim = self.sim
         if hasattr(sim, "residual_columns"):            # a reduced model: where its residual columns came from

@@ -31,6 +31,7 @@ from ..ros import params as P
 from ..ros.executor import EXECUTORS, main_exit
 from ..ros.passivity import PassivityController
 from ..ros.rate import RateLoop
+from ..ros.quiet_log import QuietLog
 from .operator_demo import SPEC as _DEMO_SPEC
 from .operator_demo import _motion_from
 
@@ -77,6 +78,7 @@ class VirtualDevice(Node):
     def __init__(self):
         super().__init__("virtual_device")
         p = self.p = P.declare(self, SPEC)
+        self.log = QuietLog(self.get_logger())      # ≤ 1 line per cause per second
         self.executor_kind = p.executor
         try:
             self.motion = _motion_from(p)
@@ -144,7 +146,7 @@ class VirtualDevice(Node):
         try:
             _sec, _nsec, fid, v = cdr.decode_stamped_vector(buf, 6)
         except ValueError as e:
-            self.get_logger().error(f"operator/force_feedback: {e}", throttle_duration_sec=1.0)
+            self.log.error("bad_feedback", f"operator/force_feedback: {e}")
             return
         if fid not in ("", self.p.frame_id):
             self.n["wrong_frame"] += 1

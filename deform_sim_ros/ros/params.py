@@ -14,6 +14,11 @@ that come only from a shared block of a parameter file (``/**:``, the block a la
 are ignored with one warning. The same unknown name in the node's own block (``/**/probe_node:``)
 or in a ``-p`` still stops the node.
 
+A name the node does not have, set while it runs (``ros2 param set /probe_node max_forse_n 2``,
+``ros2 param load``), is refused with the name, a close match and the node's parameters —
+rclpy's own reason would be "Invalid access to undeclared parameter(s): []" (its check consumes
+the generator it then prints).
+
 While the node runs (:func:`live`), ``ros2 param set`` goes through the same rows: an allowed
 value is applied, one that is not is refused with the same one-line reason and the old value
 stays; a row with ``read_only`` (the reason it cannot change while the node runs) is declared
@@ -226,6 +231,80 @@ def shared_only_names(argv: Sequence[str], fqn: str) -> set[str]:
     return shared - own - given
 
 
+def _close_hint(name: str, known: list[str]) -> str:
+    import difflib
+
+    close = difflib.get_close_matches(name, known, n=1, cutoff=0.6)
+    return f" (did you mean '{close[0]}'?)" if close else ""
+
+
+def unknown_name_text(name: str, node_name: str, known) -> str:
+    """'parameter 'x' is not a parameter of /n (did you mean 'y'?); its parameters: a, b, ...'."""
+    known = sorted(set(known) - _ROS_OWN)
+    return (f"parameter '{name}' is not a parameter of {node_name}{_close_hint(name, known)}; "
+            f"its parameters: {', '.join(known)}")
+
+
+def _declared_names_text(name: str, node_name: str, known) -> str:
+    """The ``allowed`` part of a start-up ParameterError for an unknown name."""
+    known = sorted(set(known) - _ROS_OWN)
+    return f"a declared parameter name of {node_name}{_close_hint(name, known)}: {', '.join(known)}"
+
+
+def _unknown_parameter_error(text: str):
+    """An rclpy ParameterNotDeclaredException whose message is ``text``: rclpy's parameter
+    service catches exactly that type and answers with ``str()`` of it as the reason."""
+    from rclpy.exceptions import ParameterNotDeclaredException
+
+    class UnknownParameter(ParameterNotDeclaredException):
+        def __init__(self, message):
+            Exception.__init__(self, message)
+
+    return UnknownParameter(text)
+
+
+def guard_unknown_names(node) -> None:
+    """Refuse a set of an undeclared name on ``node`` with :func:`unknown_name_text` (one
+    pre-set callback per node: :func:`live` adds its conversion to it rather than a second one,
+    since rclpy concatenates the lists that pre-set callbacks return)."""
+    if getattr(node, "_deform_pre_set", None) is not None:
+        return
+    hooks: list = []
+
+    def pre_set(params):
+        for prm in params:
+            if not node.has_parameter(prm.name):
+                raise _unknown_parameter_error(unknown_name_text(
+                    prm.name, node.get_fully_qualified_name(), node._parameters.keys()))
+        for hook in hooks:
+            params = hook(params)
+        return params
+
+    node._deform_pre_set = hooks
+    node.add_pre_set_parameters_callback(pre_set)
+
+
+def reject_unknown_overrides(node, known, shared_ok: bool = True) -> None:
+    """Raise :class:`ParameterError` for a start-up override (``-p``, a node block of a
+    ``--params-file``) whose name is not in ``known``; names only from shared blocks (``/**:``)
+    are ignored with one warning (see the module docstring)."""
+    known = set(known) | _ROS_OWN
+    overrides = getattr(node, "_parameter_overrides", {}) or {}
+    unknown = sorted(n for n in overrides if n not in known and not n.startswith("qos_overrides."))
+    if not unknown:
+        return
+    import sys
+
+    shared = shared_only_names(sys.argv, node.get_fully_qualified_name()) if shared_ok else set()
+    stop = [n for n in unknown if n not in shared]
+    if stop:
+        raise ParameterError(stop[0], overrides[stop[0]].value, _declared_names_text(
+            stop[0], node.get_fully_qualified_name(), known))
+    node.get_logger().warning(
+        f"ignoring {', '.join(unknown)}: from a shared block ('/**:') of a parameter file, and not "
+        f"a parameter of {node.get_name()}")
+
+
 def declare(node, specs: Sequence[Param], allow_unknown: bool = False) -> SimpleNamespace:
     """Declare every row on ``node`` and return the validated values as attributes.
 
@@ -242,20 +321,8 @@ def declare(node, specs: Sequence[Param], allow_unknown: bool = False) -> Simple
         desc = ParameterDescriptor(description=text, dynamic_typing=True, read_only=bool(p.read_only))
         values[p.name] = node.declare_parameter(p.name, p.default, desc).value
     if not allow_unknown:
-        known = {p.name for p in specs} | _ROS_OWN
-        overrides = getattr(node, "_parameter_overrides", {}) or {}
-        unknown = sorted(n for n in overrides if n not in known and not n.startswith("qos_overrides."))
-        if unknown:
-            import sys
-
-            shared = shared_only_names(sys.argv, node.get_fully_qualified_name())
-            stop = [n for n in unknown if n not in shared]
-            if stop:
-                raise ParameterError(stop[0], overrides[stop[0]].value,
-                                     "a declared parameter name: " + ", ".join(sorted(p.name for p in specs)))
-            node.get_logger().warning(
-                f"ignoring {', '.join(unknown)}: from a shared block ('/**:') of a parameter file, and not "
-                f"a parameter of {node.get_name()}")
+        reject_unknown_overrides(node, {p.name for p in specs})
+        guard_unknown_names(node)
     return validate(specs, values)
 
 
@@ -311,7 +378,8 @@ def live(node, specs: Sequence[Param], apply: Callable[[SimpleNamespace, dict[st
         node.get_logger().info("parameters set: " + ", ".join(f"{k} = {v!r}" for k, v in changes.items()))
         return SetParametersResult(successful=True)
 
-    node.add_pre_set_parameters_callback(as_declared)
+    guard_unknown_names(node)                   # the one pre-set callback; conversion runs in it
+    node._deform_pre_set.append(as_declared)
     node.add_on_set_parameters_callback(on_set)
 
 
