@@ -25,6 +25,11 @@ probe moves towards the device at ``reacquire_speed_mps`` (receive time between 
 step capped at MAX_DT_S: no silence or sample burst speeds it up), every such position
 published (``reacquire``), until it reaches the device, which it then follows exactly under (1)
 again. A jump back is an offset like any other. Speeds are in the device frame, m/s.
+
+Stamps. Nothing here reads a header stamp: every verdict is on receive times. An unstamped
+device input (the Force Dimension node's Point, deform_sim_ros.ros.device_io) reaches the guard
+stamped with its receive time, and is judged exactly as a stamped pose: there is no stale or
+future-stamp verdict that such a stamp could trip.
 """
 from __future__ import annotations
 
