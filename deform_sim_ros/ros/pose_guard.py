@@ -59,7 +59,8 @@ class PoseGuard:
 
     ``frame_id``: the expected frame ('' accepts any). :attr:`new_cause` tells after each call
     whether a rejection is the first of its cause (per reason; per frame id for ``frame``; per
-    episode for ``jump``): the node warns once per cause and counts the rest.
+    episode for ``jump``); probe_node logs each reason at most once a second (ros/quiet_log.py)
+    and counts them all.
     """
 
     def __init__(self, max_speed_mps: float = 2.0, frame_id: str = "", reacquire_speed_mps: float = 0.1,
