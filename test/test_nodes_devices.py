@@ -151,6 +151,8 @@ def test_force_dimension_position_and_velocity_in_vector3_force_out(launch, grap
     assert float(v["device_speed_mps"]) == pytest.approx(0.005)
     assert v["rejected_jump"] == "0" and v["rejected_frame"] == "0"
     assert int(v["device_poses"]) > 300 and v["device_pose_topic"] == "/robot/feedback/position"
+    # the device went quiet: the warning names the topic a user checks first
+    wait_until(lambda: "input stale: no pose on /robot/feedback/position for" in p.text(), 10, what="stale line")
     _stop_cleanly(p)
 
 

@@ -334,13 +334,28 @@ class ProbeNode(Node):
             stale = self._stale_now(now)
             if stale and not self._stale:
                 self.n["stale_events"] += 1
-                self.log.warning("stale", "input stale or clutch disengaged: force feedback zero, probe holds")
+                self.log.warning("stale", f"{self._stale_reason(now)}: force feedback zero, probe holds")
             self._stale = stale
             # while stale, keep the device commanded to zero even if no wrench arrives
             if stale and now - self._last_feedback_tx >= 1.0 / self.p.watchdog_rate_hz:
                 f = self.shaper.zero(now)
                 t_ns = self.get_clock().now().nanoseconds
                 self._send_feedback(cdr.split_stamp(t_ns), f, now)
+
+    def _stale_reason(self, now: float) -> str:
+        """Which input is missing, by name: what a user checks first (``ros2 topic hz``)."""
+        t_out = self.p.stale_timeout_s
+        why = []
+        for what, topic, t in (("pose", self.device.topics.pose, self._last_pose_rx),
+                               ("wrench", "probe/wrench", self._last_wrench_rx)):
+            if t is None:
+                why.append(f"no {what} received yet on {self.device._resolved(topic)}")
+            elif now - t > t_out:
+                why.append(f"no {what} on {self.device._resolved(topic)} for {now - t:.2f} s "
+                           f"(stale_timeout_s {t_out:g})")
+        if not self.map.engaged:
+            why.append("clutch disengaged")
+        return "input stale: " + "; ".join(why) if why else "input stale"
 
     # ------------------------------------------------------------- clutch
     def _on_clutch(self, request, response):
