@@ -349,9 +349,9 @@ class ProbeNode(Node):
         for what, topic, t in (("pose", self.device.topics.pose, self._last_pose_rx),
                                ("wrench", "probe/wrench", self._last_wrench_rx)):
             if t is None:
-                why.append(f"no {what} received yet on {self.device._resolved(topic)}")
+                why.append(f"no {what} received yet on {self.device.resolved(topic)}")
             elif now - t > t_out:
-                why.append(f"no {what} on {self.device._resolved(topic)} for {now - t:.2f} s "
+                why.append(f"no {what} on {self.device.resolved(topic)} for {now - t:.2f} s "
                            f"(stale_timeout_s {t_out:g})")
         if not self.map.engaged:
             why.append("clutch disengaged")

@@ -523,11 +523,11 @@ class SimNode(Node):
         code = dead._proc.exitcode
         dead.close(0.1)
         self._mesh_restarts += 1
-        self.get_logger().error(f"the mesh process exited (code {code}); starting another "
-                                f"(restart {self._mesh_restarts})")
+        self.log.error("mesh_process_exited", f"the mesh process exited (code {code}); starting another "
+                       f"(restart {self._mesh_restarts})")
         new = self._start_mesh_process(self._mesh_encoder.full_scale_m)
         if not new.wait_ready():
-            self.get_logger().error(f"the new mesh process did not start ({new.error or 'no answer'})")
+            self.log.error("mesh_process_start", f"the new mesh process did not start ({new.error or 'no answer'})")
         new.dropped += dead.dropped
         self._mesh_proc = new
 

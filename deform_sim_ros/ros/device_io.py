@@ -164,14 +164,14 @@ class DeviceIO:
     def describe(self) -> str:
         """One line for the node's ready message: profile, resolved topics and types."""
         t, p = self.topics, self.profile
-        parts = [f"device {p.name}: {self._resolved(t.pose)} ({p.pose_type}) in"]
+        parts = [f"device {p.name}: {self.resolved(t.pose)} ({p.pose_type}) in"]
         if t.velocity:
-            parts.append(f"{self._resolved(t.velocity)} ({VECTOR3}) in")
+            parts.append(f"{self.resolved(t.velocity)} ({VECTOR3}) in")
         if t.command:
-            parts.append(f"{self._resolved(t.command)} ({p.command_type}) out")
+            parts.append(f"{self.resolved(t.command)} ({p.command_type}) out")
         return ", ".join(parts)
 
-    def _resolved(self, name: str) -> str:
+    def resolved(self, name: str) -> str:
         try:
             return self._node.resolve_topic_name(name)
         except Exception:  # noqa: BLE001 - an rclpy without resolve_topic_name: the plain name
@@ -208,9 +208,9 @@ class DeviceIO:
 
     def diagnostics(self) -> dict:
         """/diagnostics key/values: the profile, its topics and the counts."""
-        out = {"device_profile": self.profile.name, "device_pose_topic": self._resolved(self.topics.pose)}
+        out = {"device_profile": self.profile.name, "device_pose_topic": self.resolved(self.topics.pose)}
         if self.topics.command:
-            out["device_command_topic"] = self._resolved(self.topics.command)
+            out["device_command_topic"] = self.resolved(self.topics.command)
         out.update(self.n)
         if self.topics.velocity:
             out["device_speed_mps"] = round(self.speed, 4) if math.isfinite(self.speed) else "none yet"
