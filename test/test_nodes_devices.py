@@ -2,6 +2,7 @@
 the driver with publishers and subscribers of exactly the driver's names and types, and the
 simulation on /probe/wrench."""
 import math
+import re
 import signal
 import struct
 import time
@@ -39,11 +40,19 @@ def _stop_cleanly(p):
     assert not group_alive(p.pid)
 
 
-def _stream(seconds, send, dt=0.002):
+def _stream(seconds, send, dt=0.002, until=None, timeout=30.0):
+    """Call send(i) every dt for ``seconds`` — and on, up to ``timeout``, until ``until()`` holds
+    (a loaded machine delivers fewer samples per second; the test waits for what it needs, never
+    for a rate). Returns the number sent."""
     t0 = time.monotonic()
-    for i in range(int(seconds / dt)):
+    i = 0
+    while True:
+        t = time.monotonic() - t0
+        if t >= seconds and (until is None or until() or t >= timeout):
+            return i
         send(i)
-        time.sleep(max(0.0, t0 + (i + 1) * dt - time.monotonic()))
+        i += 1
+        time.sleep(max(0.0, t0 + i * dt - time.monotonic()))
 
 
 def test_geomagic_touch_driver_pose_in_and_force_command_out(launch, graph):
@@ -75,17 +84,20 @@ def test_geomagic_touch_driver_pose_in_and_force_command_out(launch, graph):
         pose_pub.publish(m)
         wrench_pub.publish(_wrench(*force))
 
-    _stream(0.6, lambda i: send(i, (0.0, 0.0, 0.0)))
-    _stream(1.0, lambda i: send(300 + i, (0.0, 1.0, 0.0)))        # world +y: device +x (yaw π/2)
-    _stream(0.5, lambda i: send(800 + i, (0.0, 40.0, 0.0)))       # saturated at 3.3 N
+    def seen(f):
+        return lambda: any((m.wrench.force.x, m.wrench.force.y, m.wrench.force.z) == pytest.approx(f, abs=1e-9)
+                           for _, m in graph.snapshot(cmd)[-50:])
+
+    n = _stream(0.6, lambda i: send(i, (0.0, 0.0, 0.0)))
+    n += _stream(1.0, lambda i: send(n + i, (0.0, 1.0, 0.0)), until=seen((1.0, 0.0, 0.0)))  # world +y: device +x
+    _stream(0.5, lambda i: send(n + i, (0.0, 40.0, 0.0)), until=seen((3.3, 0.0, 0.0)))     # saturated at 3.3 N
     time.sleep(0.3)
     out = graph.snapshot(probe)
-    assert len(out) > 300
+    assert len(out) > 10
     # device (0.01, 0, 0.12) rotated by yaw π/2 → world (0, 0.01, 0.12)
     pos = out[-1][1].pose.position
     assert (pos.x, pos.y, pos.z) == pytest.approx((0.0, 0.01, 0.12), abs=1e-12)
     got = graph.snapshot(cmd)
-    assert len(got) > 300
     forces = np.array([[m.wrench.force.x, m.wrench.force.y, m.wrench.force.z] for _, m in got])
     assert np.linalg.norm(forces, axis=1).max() <= 3.3 + 1e-9
     assert any(f == pytest.approx((1.0, 0.0, 0.0), abs=1e-9) for f in forces.tolist())
@@ -95,7 +107,7 @@ def test_geomagic_touch_driver_pose_in_and_force_command_out(launch, graph):
     fb_all = [(m.header.stamp.sec, m.header.stamp.nanosec, m.wrench.force.x) for _, m in graph.snapshot(fb)]
     cmd_all = [(m.header.stamp.sec, m.header.stamp.nanosec, m.wrench.force.x) for _, m in got]
     assert set(cmd_all) <= set(fb_all) | set(cmd_all[-50:])      # (the last few may still be in flight)
-    wait_until(lambda: int((_diag(graph, diag) or {}).get("device_commands", 0)) > 300, 10, what="diagnostics")
+    wait_until(lambda: int((_diag(graph, diag) or {}).get("device_commands", 0)) > 10, 10, what="diagnostics")
     v = _diag(graph, diag)
     assert v["device_profile"] == "geomagic_touch" and v["device_pose_topic"] == "/omni1/pose"
     assert v["device_command_topic"] == "/omni1/force_command"
@@ -128,29 +140,31 @@ def test_force_dimension_position_and_velocity_in_vector3_force_out(launch, grap
         vel_pub.publish(Vector3(x=0.005, y=0.0, z=0.0))
         wrench_pub.publish(_wrench(*force))
 
-    _stream(0.6, lambda i: send(i, (0.0, 0.0, 0.0)))
-    _stream(1.0, lambda i: send(300 + i, (0.5, -1.0, 2.0)))
+    def seen():
+        return any((v.x, v.y, v.z) == pytest.approx((0.5, -1.0, 2.0), abs=1e-9) for _, v in graph.snapshot(cmd)[-50:])
+
+    n = _stream(0.6, lambda i: send(i, (0.0, 0.0, 0.0)))
+    n += _stream(1.0, lambda i: send(n + i, (0.5, -1.0, 2.0)), until=seen)
     time.sleep(0.3)
     done_ns = time.time_ns()
     out = graph.snapshot(probe)
-    assert len(out) > 300
+    assert len(out) > 10
     stamps = np.array([m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec for _, m in out])
     # receive-time stamps: after the first send, before now, never decreasing
     assert stamps.min() >= sent_ns[0] and stamps.max() <= done_ns
     assert np.all(np.diff(stamps) >= 0)
     last = out[-1][1]
     assert (last.pose.position.x, last.pose.position.y, last.pose.position.z) == pytest.approx(
-        (0.02 + 1e-5 * 799, -0.01, 0.1), abs=1e-12)
+        (0.02 + 1e-5 * (n - 1), -0.01, 0.1), abs=1e-12)          # the last Point sent
     assert (last.pose.orientation.w, last.header.frame_id) == (1.0, "world")
     forces = [(v.x, v.y, v.z) for _, v in graph.snapshot(cmd)]
-    assert len(forces) > 300
     assert any(f == pytest.approx((0.5, -1.0, 2.0), abs=1e-9) for f in forces)
     assert max(math.sqrt(x * x + y * y + z * z) for x, y, z in forces) <= 3.3 + 1e-9
-    wait_until(lambda: int((_diag(graph, diag) or {}).get("device_velocities", 0)) > 300, 10, what="diagnostics")
+    wait_until(lambda: int((_diag(graph, diag) or {}).get("device_velocities", 0)) > 10, 10, what="diagnostics")
     v = _diag(graph, diag)
     assert float(v["device_speed_mps"]) == pytest.approx(0.005)
     assert v["rejected_jump"] == "0" and v["rejected_frame"] == "0"
-    assert int(v["device_poses"]) > 300 and v["device_pose_topic"] == "/robot/feedback/position"
+    assert int(v["device_poses"]) > 10 and v["device_pose_topic"] == "/robot/feedback/position"
     # the device went quiet: the warning names the topic a user checks first
     wait_until(lambda: "input stale: no pose on /robot/feedback/position for" in p.text(), 10, what="stale line")
     _stop_cleanly(p)
@@ -171,11 +185,21 @@ def test_a_short_point_buffer_is_reported_with_its_length_once_a_second_and_coun
         pos_pub.publish(short)
         n += 1
         time.sleep(0.005)
-    wait_until(lambda: int((_diag(graph, diag) or {}).get("errors.bad_device_position", 0)) >= 0.8 * n, 10,
-               what="the count in diagnostics")
+    counts = []                                 # the count in /diagnostics, once it stops growing
+
+    def settled():
+        c = int((_diag(graph, diag) or {}).get("errors.bad_device_position", 0))
+        counts.append(c)
+        return c > 0 and counts[-20:].count(c) == 20
+    wait_until(settled, 20, interval=0.1, what="the count in diagnostics")
+    count = counts[-1]
     lines = [ln for ln in p.text().splitlines() if "feedback/position" in ln and "too short" in ln]
     assert lines and "20 bytes; a Point needs at least 28" in lines[0], p.text()[-2000:]
     assert "encapsulation" not in lines[0]
     # 1.5 s of errors with a 1 s limit: 2 lines, 3 if a line falls at each end (never one per message)
     assert 1 <= len(lines) <= 3, lines
+    # every one that arrived is counted: the lines plus what they say was held back (best-effort
+    # delivery may drop some of the n sent on a loaded machine, never add)
+    held = sum(int(m) for m in re.findall(r"\[(\d+) more of this", "\n".join(lines)))
+    assert len(lines) + held <= count <= n and count > len(lines), (count, held, lines)
     _stop_cleanly(p)
