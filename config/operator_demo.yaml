@@ -15,4 +15,5 @@
     device_scale: 1.0                # probe_node's scale and offset, to aim in the world
     device_offset: [0.0, 0.0, 0.0]
     frame_id: device
+    start_timeout_s: 180.0           # s: start only once the loop is closed (pose and feedback matched, a first feedback); fail after this (0: do not wait)
     executor: events

@@ -8,13 +8,14 @@
     rotation_xyzw: [0.0, 0.0, 0.0, 1.0]  # ... or as a quaternion (one of the two, the other identity)
     workspace_min: [-1.0, -1.0, -1.0]   # m, world workspace box
     workspace_max: [1.0, 1.0, 1.5]
-    force_scale: 1.0                 # device N per world N
-    max_force_n: 3.3                 # N, saturation (Geomagic Touch peak force)
+    force_scale: 1.0                 # device N per world N (0.01-100; saturated at max_force_n after scaling)
+    max_force_n: 3.3                 # N, saturation: the device's limit (Geomagic Touch peak), 0.01-20 N
     max_force_rate_n_per_s: 500.0    # N/s, limit of the change of the feedback force
-    stale_timeout_s: 0.1             # s without operator pose or wrench → zero feedback, probe holds
+    stale_timeout_s: 0.1             # s without operator pose or wrench → zero feedback, probe holds (0.01-0.5 s)
     max_speed_mps: 2.0               # m/s, faster device motion (by receive time) is rejected as a jump
     reacquire_hold_s: 0.1            # s, a device offset from the probe lasting this long is re-acquired
-    reacquire_speed_mps: 0.1         # m/s, ... by moving the probe towards the device at this speed
+    reacquire_speed_mps: 0.1         # m/s, a re-acquiring probe closes its offset from the device at most this fast
+    reacquire_time_s: 0.05           # s, time constant of that critically damped approach (first pose, gap, mapping change)
     world_frame: world
     device_frame: device
     wrench_command_topic: ""         # e.g. /phantom/force_feedback (geometry_msgs/Wrench); empty: off

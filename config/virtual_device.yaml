@@ -25,6 +25,7 @@
     passivity: false                 # time-domain passivity controller on the feedback (for delayed links)
     passivity_alpha_max: 0.0         # N·s/m, its damping limit (0: mass_kg · rate_hz)
     frame_id: device
+    start_timeout_s: 180.0           # s: move only once the loop is closed (pose and feedback matched, a first feedback); fail after this (0: do not wait)
     trace_file: ""                   # .npz of the loop's trace, written at exit (empty: off)
     trace_max_s: 120.0               # s of trace kept
     executor: events                 # events | single

@@ -5,8 +5,9 @@ import numpy as np
 import pytest
 
 from deform_sim_ros.ros.feedback import FIRST_DT_S, MAX_DT_S, ForceShaper
-from deform_sim_ros.ros.pose_guard import (FRAME, JUMP, MAX_DT_S, NONFINITE, QUATERNION, REACQUIRE,
-                                          PoseGuard)
+from deform_sim_ros.ros.pose_guard import (FIRST, FRAME, GAP, JUMP, LOG_PERIOD_S, MAX_DT_S, NONFINITE,
+                                          QUATERNION, REACQUIRE, PoseGuard)
+from deform_sim_ros.ros.reacquire import CATCH_M, Reacquisition
 from deform_sim_ros.ros.teleop import (TeleopMap, quat_from_rpy, quat_multiply, quat_normalized,
                                        quat_to_matrix)
 
@@ -124,17 +125,17 @@ def _stream(g, positions, t0, dt=1e-3, frame="device"):
 
 def test_nonfinite_poses_are_rejected():
     g = PoseGuard(max_speed_mps=2.0)
-    assert g.filter([0, 0, 0], Q, 0.0) == ((0.0, 0.0, 0.0), None)
+    assert g.filter([0, 0, 0], Q, 0.0) == ((0.0, 0.0, 0.0), FIRST)
     assert g.filter([math.nan, 0, 0], Q, 0.001) == (None, NONFINITE)
     assert g.filter([0, 0, 0], [0, 0, math.inf, 1], 0.002) == (None, NONFINITE)
-    assert g.rejected[NONFINITE] == 2 and g.accepted == 1
+    assert g.rejected[NONFINITE] == 2 and g.reacquired == 1
 
 
 @pytest.mark.parametrize("q", [(1e300, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 2.0),
                                (1e-300, 0.0, 0.0, 1e-300)])
 def test_a_quaternion_that_is_not_unit_is_rejected(q):
     g = PoseGuard()
-    assert g.filter([0, 0, 0], Q, 0.0)[1] is None
+    assert g.filter([0, 0, 0], Q, 0.0)[1] == FIRST
     assert g.filter([0, 0, 0], q, 0.001) == (None, QUATERNION)
     assert g.new_cause
     assert g.filter([0, 0, 0], (0.0, 0.0, math.sqrt(0.5), math.sqrt(0.5)), 0.002)[1] is None
@@ -142,7 +143,7 @@ def test_a_quaternion_that_is_not_unit_is_rejected(q):
 
 def test_a_wrong_frame_is_rejected_and_each_frame_id_is_a_new_cause_once():
     g = PoseGuard(frame_id="device")
-    assert g.filter([0, 0, 0], Q, 0.0, "device")[1] is None
+    assert g.filter([0, 0, 0], Q, 0.0, "device")[1] == FIRST
     assert g.filter([0, 0, 0], Q, 0.001, "")[1] is None              # an empty frame id is taken as the device's
     assert g.filter([0, 0, 0], Q, 0.002, "world") == (None, FRAME) and g.new_cause
     assert g.filter([0, 0, 0], Q, 0.003, "world") == (None, FRAME) and not g.new_cause
@@ -152,7 +153,7 @@ def test_a_wrong_frame_is_rejected_and_each_frame_id_is_a_new_cause_once():
 
 def test_speed_is_measured_by_receive_time_with_a_1ms_floor():
     g = PoseGuard(max_speed_mps=2.0)
-    assert g.filter([0, 0, 0], Q, 1.0)[1] is None
+    assert g.filter([0, 0, 0], Q, 1.0)[1] == FIRST
     assert g.filter([0.0015, 0, 0], Q, 1.00001)[1] is None          # bunched arrival: dt floored at 1 ms
     assert g.filter([0.0100, 0, 0], Q, 1.00002) == (None, JUMP)
     assert g.filter([0.0030, 0, 0], Q, 1.00202)[1] is None          # 1.5 mm in 2 ms from the last taken
@@ -179,25 +180,19 @@ def test_teleport_path_2_a_silence_licenses_at_most_a_max_dt_step():
     assert g2.filter((2.0 * MAX_DT_S * 2.1, 0.0, 0.1), Q, 2.0)[1] == JUMP
 
 
-def test_teleport_path_3_a_sustained_offset_is_reacquired_at_bounded_speed_and_so_is_the_jump_back():
-    v_re, hold = 0.1, 0.1
-    g = PoseGuard(max_speed_mps=2.0, reacquire_speed_mps=v_re, reacquire_hold_s=hold)
+def test_teleport_path_3_a_sustained_offset_is_handed_to_reacquisition_after_the_hold_and_so_is_the_jump_back():
+    hold = 0.1
+    g = PoseGuard(max_speed_mps=2.0, reacquire_hold_s=hold)
     _stream(g, [(0.0, 0.0, 0.1)] * 10, 0.0)
     far = (0.3, 0.0, 0.1)
-    out = _stream(g, [far] * 6000, 0.010)                            # the sender stays 0.3 m away for 6 s
-    published = [(i, p) for i, (p, r) in enumerate(out) if p is not None]
+    out = _stream(g, [far] * 300, 0.010)                             # the sender stays 0.3 m away
     held = [r for p, r in out[:int(hold / 1e-3)]]
     assert held and all(r == JUMP for r in held)                     # the probe holds first ...
-    xs = np.array([p[0] for _, p in published])
-    steps = np.diff(np.r_[0.0, xs])
-    assert steps.max() <= v_re * 1e-3 + 1e-12                       # ... then moves at ≤ 0.1 m/s
-    assert xs[-1] == pytest.approx(0.3)                              # and reaches the device
-    assert out[-1] == (far, None) and not g.reacquiring              # then follows it exactly
-    i_caught = next(i for i, (p, r) in enumerate(out) if r is None)
-    assert i_caught * 1e-3 == pytest.approx(hold + 0.3 / v_re, abs=0.02)
-    # the jump back is an offset like any other
-    back = _stream(g, [(0.0, 0.0, 0.1)] * 500, 6.010)
-    assert all(p is None or p[0] >= 0.3 - v_re * 0.5 - 1e-9 for p, _ in back)
+    i_re = next(i for i, (p, r) in enumerate(out) if r == REACQUIRE)
+    assert i_re * 1e-3 == pytest.approx(hold, abs=2e-3) and out[i_re][0] == far   # ... then re-acquires
+    assert all(r is None for _, r in out[i_re + 1:]) and not g.reacquiring      # and follows it
+    back = _stream(g, [(0.0, 0.0, 0.1)] * 300, 0.5)                 # the jump back is an offset like any other
+    assert back[0] == (None, JUMP) and any(r == REACQUIRE for _, r in back)
 
 
 def test_a_single_glitch_moves_nothing_and_the_stream_resumes():
@@ -207,16 +202,84 @@ def test_a_single_glitch_moves_nothing_and_the_stream_resumes():
     assert g.filter((0.5, 0.0, 0.1), Q, 0.011) == (None, JUMP) and not g.new_cause
     assert g.filter((0.0005, 0.0, 0.1), Q, 0.012) == ((0.0005, 0.0, 0.1), None)
     assert not g.reacquiring and g.rejected[JUMP] == 2
-    # a silence or a burst does not speed re-acquisition up: steps are capped at MAX_DT_S each
-    g.filter((0.5, 0.0, 0.1), Q, 0.013)
-    p0, r = g.filter((0.5, 0.0, 0.1), Q, 0.2)
-    assert r == REACQUIRE
-    p, r = g.filter((0.5, 0.0, 0.1), Q, 5.0)                         # 4.8 s of silence
-    assert r == REACQUIRE and p[0] - p0[0] == pytest.approx(0.1 * MAX_DT_S)
+
+
+def test_the_first_pose_after_a_gap_is_a_reacquisition_whatever_the_distance():
+    g = PoseGuard(max_speed_mps=2.0, gap_s=0.1)
+    _stream(g, [(0.0, 0.0, 0.1)] * 10, 0.0)
+    assert g.filter((0.0005, 0.0, 0.1), Q, 0.2) == ((0.0005, 0.0, 0.1), GAP)   # near: still a re-acquisition
+    assert g.filter((0.3, 0.0, 0.1), Q, 0.5) == ((0.3, 0.0, 0.1), GAP)         # far: not a rejected jump
+    assert g.filter((0.3, 0.0, 0.1), Q, 0.501)[1] is None
+
+
+def test_jump_warnings_are_rate_limited_under_an_alternating_stream():
+    # the issue's case: a square wave between two poses 5 mm apart every 10 ms opened a new jump
+    # episode each time and logged 291 lines in one second
+    g = PoseGuard(max_speed_mps=0.1, reacquire_hold_s=0.1)
+    lines, t = [], 0.0
+    for k in range(3000):                                            # 3 s at 1 kHz
+        t = k * 1e-3
+        p, r = g.filter((0.0, 0.0, 0.1 + (0.005 if (k // 10) % 2 else 0.0)), Q, t)
+        if p is None:
+            held = g.should_log(r, t)
+            if held is not None:
+                lines.append((t, held))
+    assert g.rejected[JUMP] > 500
+    assert len(lines) == 1 + int(3.0 // LOG_PERIOD_S)                 # one line, then one per 5 s
+    t2 = t + LOG_PERIOD_S
+    g.filter((0.0, 0.0, 0.2), Q, t2)
+    assert g.should_log(JUMP, t2) == g.rejected[JUMP] - 1            # the next line carries the count
+
+
+# ----------------------------------------------------------------------------- re-acquisition
+def _reacquire(r, device, t0=0.0, dt=1e-3, n=2000):
+    """The probe positions for device(i) at t0 + (i + 1)·dt, i < n."""
+    return np.array([r.follow(device(i), t0 + (i + 1) * dt) for i in range(n)])
+
+
+def test_reacquisition_is_the_critically_damped_approach_without_overshoot():
+    tau = 0.05
+    r = Reacquisition(time_constant_s=tau, max_speed_mps=100.0)      # speed bound out of the way
+    r.start((0.0, 0.0, 0.13), (0.0, 0.0, 0.10), 0.0)                 # 3 cm above a still device
+    z = _reacquire(r, lambda i: (0.0, 0.0, 0.10))[:, 2]
+    t = (np.arange(len(z)) + 1) * 1e-3
+    w = 1.0 / tau
+    exact = 0.10 + 0.03 * (1 + w * t) * np.exp(-w * t)
+    caught = np.argmax(z == 0.10)
+    assert caught > 0 and np.allclose(z[:caught], exact[:caught], atol=1e-12)   # e₀(1 + ωt)e^{−ωt}, exactly
+    assert np.all(np.diff(z) <= 0) and z.min() == 0.10              # monotone, never past the device
+    assert 0.03 * (1 + w * t[caught - 1]) * np.exp(-w * t[caught - 1]) <= CATCH_M * 1.5
+    assert not r.active
+
+
+def test_reacquisition_bounds_the_offset_speed_and_passes_the_device_motion_through():
+    r = Reacquisition(time_constant_s=0.05, max_speed_mps=0.1)
+    r.start((0.0, 0.0, 0.13), (0.0, 0.0, 0.10), 0.0)
+    v_dev = 0.02                                                     # the device moves sideways at 2 cm/s
+    p = _reacquire(r, lambda i: (v_dev * (i + 1) * 1e-3, 0.0, 0.10))
+    dz = np.diff(np.r_[0.13, p[:, 2]])
+    assert np.abs(dz).max() <= 0.1 * 1e-3 + 1e-12                    # offset closes at ≤ 0.1 m/s
+    assert np.abs(dz).max() >= 0.099e-3                              # and the bound is what limits it
+    assert np.allclose(np.diff(p[:, 0]), v_dev * 1e-3)              # the device's motion at once, all along
+    assert p[-1, 2] == 0.10 and not r.active                         # caught up within 2 s
+    # a silence does not speed it up: each update is capped at MAX_DT_S
+    r.start((0.0, 0.0, 0.13), (0.0, 0.0, 0.10), 10.0)
+    a = r.follow((0.0, 0.0, 0.10), 15.0)
+    assert 0.13 - a[2] <= 0.1 * 0.01 + 1e-12
+
+
+def test_reacquisition_refuses_bad_limits_and_ignores_a_null_offset():
+    with pytest.raises(ValueError, match="max_speed_mps"):
+        Reacquisition(max_speed_mps=0.0)
+    with pytest.raises(ValueError, match="time_constant_s"):
+        Reacquisition(time_constant_s=math.nan)
+    r = Reacquisition()
+    r.start((0.1, 0.0, 0.0), (0.1, 0.0, 0.0), 0.0)
+    assert not r.active and r.follow((0.2, 0.0, 0.0), 0.001) == (0.2, 0.0, 0.0)
 
 
 def test_guard_rejects_bad_configuration():
-    with pytest.raises(ValueError, match="reacquire_speed_mps"):
-        PoseGuard(reacquire_speed_mps=0.0)
+    with pytest.raises(ValueError, match="reacquire_hold_s"):
+        PoseGuard(reacquire_hold_s=-1.0)
     with pytest.raises(ValueError, match="max_speed_mps"):
         PoseGuard(max_speed_mps=math.nan)

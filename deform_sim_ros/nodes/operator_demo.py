@@ -13,6 +13,11 @@ expressed in the device frame through the inverse of probe_node's mapping (``dev
 ``device_offset``; give the values probe_node uses). After ``duration_s`` (0 = forever) the node
 exits with code 0; SIGINT ends it earlier, also with 0. ``duration_s`` is live (``ros2 param
 set``); the other parameters define the script and are read-only.
+
+The script starts only once the loop is closed (deform_sim_ros.ros.loop_gate): operator/pose
+matched, operator/force_feedback matched and a first feedback received (probe_node sends none
+before sim_node's first wrench), logging one line while it waits; after ``start_timeout_s``
+without it the node stops with exit code 3 and says what was missing (0: start at once).
 """
 from __future__ import annotations
 
@@ -20,12 +25,13 @@ import time
 
 import numpy as np
 import rclpy
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PoseStamped, WrenchStamped
 from rclpy.node import Node
 
 from ..ros import cdr, qos
 from ..ros import params as P
 from ..ros.executor import EXECUTORS, main_exit
+from ..ros.loop_gate import START_TIMEOUT, LoopGate
 from ..ros.rate import RateLoop
 from ..ros.trajectories import MOTIONS, Motion
 
@@ -57,6 +63,7 @@ SPEC = [
     P.Param("device_offset", [0.0, 0.0, 0.0], "probe_node's offset (to invert its mapping)", "m", length=3,
             low=-100.0, high=100.0, read_only=SCRIPT_FIXED),
     P.Param("frame_id", "device", "frame_id of operator/pose", read_only=SCRIPT_FIXED),
+    START_TIMEOUT,
     P.Param("executor", "events", "rclpy executor", choices=EXECUTORS,
             read_only="the executor is chosen at start-up"),
 ]
@@ -106,6 +113,10 @@ class OperatorDemo(Node):
         self.executor_kind = p.executor
         self.motion = _motion_from(p)
         self.pub = self.create_publisher(PoseStamped, "operator/pose", qos.HAPTIC_PUB)  # relative: follows __ns
+        self._fb_seen = False           # the script is open loop: feedback only tells that the loop is closed
+        self.create_subscription(WrenchStamped, "operator/force_feedback", self._on_feedback, qos.HAPTIC_SUB, raw=True)
+        self._gate = LoopGate(self, self.pub, "operator/force_feedback", p.start_timeout_s, self._go,
+                              lambda: self._fb_seen)
         self._enc = cdr.pose_stamped_encoder(p.frame_id)
         self._n_total = int(round(p.duration_s * p.rate_hz)) if p.duration_s > 0 else None
         self._loop = RateLoop(p.rate_hz, self._tick, "operator_script", on_error=self._loop_error)
@@ -117,12 +128,19 @@ class OperatorDemo(Node):
         long); the rest is read-only."""
         self._n_total = int(round(p.duration_s * p.rate_hz)) if p.duration_s > 0 else None
 
+    def _on_feedback(self, _buf: bytes):
+        self._fb_seen = True
+
     def start(self):
+        self._gate.start()              # the script starts once the loop is closed (ros/loop_gate.py)
+
+    def _go(self):
         self._t0 = time.perf_counter()
         self._loop.start()
         self.get_logger().info(
             f"ready: motion {self.motion.kind} at {self.p.rate_hz:g} Hz, depth {self.p.depth} m, "
-            f"period {self.p.period} s, duration {self.p.duration_s or 'forever'} s"
+            f"period {self.p.period} s, duration {self.p.duration_s or 'forever'} s, loop closed after "
+            f"{self._gate.waited_s:.2f} s"
             + (f", flag point {tuple(round(c, 4) for c in self.motion.flag_point)} m"
                if self.motion.kind == "push_flag" else ""))
 

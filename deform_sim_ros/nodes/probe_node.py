@@ -14,9 +14,24 @@ freely), data=false re-engages without a jump (deform_sim_ros.ros.teleop).
 Pose path: each accepted operator pose is mapped (scale, rotation, offset, workspace box) and
 published at once, keeping the operator's header stamp. Rejected (deform_sim_ros.ros.pose_guard):
 NaN/Inf components, a non-unit quaternion, a frame_id other than ``device_frame`` (or empty),
-and jumps faster than ``max_speed_mps`` by receive time; a lasting offset is re-acquired by moving
-the probe towards the device at ``reacquire_speed_mps``. Warned once per cause, counted in
-/diagnostics, never passed on.
+and jumps faster than ``max_speed_mps`` by receive time (a jump that lasts ``reacquire_hold_s``
+is re-acquired). Logged at most once per cause every 5 s (with the count since the last line),
+counted in /diagnostics, never passed on.
+
+Re-acquisition (deform_sim_ros.ros.reacquire): the first pose, the first after a gap longer than
+``stale_timeout_s`` (a restarted or newly connected device), a sustained jump and the first pose
+after a live mapping change (scale, offset, rotation, workspace) are never followed in a step:
+the probe starts where it is — its last published centre, or for a restarted probe_node the
+simulation's probe (the centre of the last probe/local_model) — and closes its offset from the
+device along the critically damped path of the simulation's proxy (time constant
+``reacquire_time_s``, offset speed ≤ ``reacquire_speed_mps``), the device's own motion passed
+through at once. Only a first pose with nothing known of the simulation's probe is taken as is
+(the simulation's proxy then presses in along the same path).
+
+The loop closes in order: before a first probe/wrench or probe/local_model arrives nothing is
+published on operator/force_feedback (a device that never got a command renders none), so an
+operator's first feedback says that the simulation is there (virtual_device and operator_demo
+wait for it before they move).
 
 Parameters are live (``ros2 param set``): the mapping (scale, offset, rotation, workspace), the
 force shaping (force_scale, max_force_n, max_force_rate_n_per_s), the guard (max_speed_mps),
@@ -58,11 +73,25 @@ from ..ros import params as P
 from ..ros.executor import EXECUTORS, main_exit
 from ..ros.feedback import ForceShaper
 from ..ros.local_model import LOCAL_MODEL_FIELDS, LocalContactModel
-from ..ros.pose_guard import PoseGuard
+from ..ros.pose_guard import JUMP, PoseGuard
+from ..ros.reacquire import Reacquisition
 from ..ros.rate import RateLoop
 from ..ros.teleop import TeleopMap, quat_from_rpy
 
 GIL_SWITCH_INTERVAL_S = 5e-4  # as sim_node: a thread waiting for the GIL gets it within ~0.5 ms (default 5 ms)
+
+# Bounds a device can trust (issue 16, goal 5). The output is sat(force_scale · Rᵀ f) with
+# |sat(f)| ≤ max_force_n, so no force_scale can put more than max_force_n on the device, and
+# max_force_n itself stops at MAX_FORCE_CEILING_N. No positive value may silently zero the output:
+# each floor is the least value that still renders a force a hand can feel.
+MAX_FORCE_CEILING_N = 20.0       # hard ceiling of max_force_n: a large desktop device's peak (Force
+                                 # Dimension omega.x: 12 N, sigma.7: 20 N); above that it is a robot arm
+MIN_FORCE_N = 0.01               # below 10 mN no desktop device renders a force (a Touch's own Coulomb
+                                 # friction is ~0.04 N): a smaller max_force_n would silently zero it
+MIN_FORCE_SCALE = 0.01           # a scale below 1 % renders a 5 N contact as < 50 mN: no feedback
+MIN_FORCE_RATE_N_PER_S = 1.0     # slower, and a 3.3 N contact takes longer than 3 s to be felt
+MIN_STALE_TIMEOUT_S = 0.01       # shorter than ten 1 kHz periods: ordinary jitter would zero the feedback
+MAX_STALE_TIMEOUT_S = 0.5        # longer, and a silent operator is pushed by a force half a second old
 
 SPEC = [
     P.Param("scale", 1.0, "world metres per device metre", "", low=0.0, high=100.0, low_open=True),
@@ -76,19 +105,24 @@ SPEC = [
             low=-100, high=100),
     P.Param("workspace_max", [1.0, 1.0, 1.5], "upper corner of the world workspace box", "m", length=3,
             low=-100, high=100),
-    P.Param("force_scale", 1.0, "device newtons per world newton", "", low=0.0, high=100.0),
-    P.Param("max_force_n", 3.3, "saturation of |force feedback| (Geomagic Touch peak: 3.3 N)", "N",
-            low=0.0, high=100.0, low_open=True),
+    P.Param("force_scale", 1.0, "device newtons per world newton (the output is saturated at max_force_n "
+            "after scaling: no scale exceeds it)", "", low=MIN_FORCE_SCALE, high=100.0),
+    P.Param("max_force_n", 3.3, "saturation of |force feedback|: the device's limit (Geomagic Touch peak: "
+            f"3.3 N; hard ceiling {MAX_FORCE_CEILING_N:g} N, floor {MIN_FORCE_N:g} N)", "N",
+            low=MIN_FORCE_N, high=MAX_FORCE_CEILING_N),
     P.Param("max_force_rate_n_per_s", 500.0, "limit of |d(force feedback)/dt|", "N/s",
-            low=0.0, high=1.0e6, low_open=True),
+            low=MIN_FORCE_RATE_N_PER_S, high=1.0e6),
     P.Param("stale_timeout_s", 0.1, "no operator pose (or wrench) for this long: zero feedback, probe holds",
-            "s", low=0.0, high=10.0, low_open=True),
+            "s", low=MIN_STALE_TIMEOUT_S, high=MAX_STALE_TIMEOUT_S),
     P.Param("max_speed_mps", 2.0, "device poses implying a faster motion (by receive time) are rejected", "m/s",
             low=0.0, high=100.0, low_open=True),
     P.Param("reacquire_hold_s", 0.1, "a device offset from the probe lasting this long is re-acquired", "s",
             low=0.0, high=10.0),
-    P.Param("reacquire_speed_mps", 0.1, "speed at which the probe moves towards an offset device", "m/s",
-            low=0.0, high=100.0, low_open=True),
+    P.Param("reacquire_speed_mps", 0.1, "largest speed at which a re-acquiring probe closes its offset from "
+            "the device (world)", "m/s", low=0.001, high=2.0),
+    P.Param("reacquire_time_s", 0.05, "time constant 1/ω of the critically damped re-acquisition (first pose, "
+            "after a gap, a jump or a mapping change; as the scene's contact.reacquire_time)", "s",
+            low=0.005, high=2.0),
     P.Param("world_frame", "world", "frame_id of probe/pose",
             read_only="the frames of a running session's messages do not change"),
     P.Param("device_frame", "device", "frame_id of operator/force_feedback",
@@ -137,7 +171,11 @@ class ProbeNode(Node):
         check_mapping(p)
         self.executor_kind = p.executor
         self.map = TeleopMap(p.scale, p.offset, rotation_of(p), p.workspace_min, p.workspace_max)
-        self.guard = PoseGuard(p.max_speed_mps, p.device_frame, p.reacquire_speed_mps, p.reacquire_hold_s)
+        self.guard = PoseGuard(p.max_speed_mps, p.device_frame, reacquire_hold_s=p.reacquire_hold_s,
+                               gap_s=p.stale_timeout_s)
+        self.reacq = Reacquisition(p.reacquire_time_s, p.reacquire_speed_mps)
+        self._p_out: tuple[float, float, float] | None = None     # the last published probe centre, world
+        self._reacquire_from: tuple[float, float, float] | None = None   # set by a mapping change
         self.shaper = ForceShaper(p.force_scale, p.max_force_n, p.max_force_rate_n_per_s)
         self._lock = threading.Lock()
         self._last_pose_rx: float | None = None
@@ -148,7 +186,8 @@ class ProbeNode(Node):
         self._last_feedback_tx = 0.0
         self._stale = True
         self.n = {"poses": 0, "published": 0, "clamped": 0, "wrenches": 0, "feedback": 0,
-                  "stale_events": 0, "bad_wrench": 0, "models": 0, "bad_model": 0, "rendered": 0}
+                  "stale_events": 0, "bad_wrench": 0, "models": 0, "bad_model": 0, "rendered": 0,
+                  "reacquired": 0}
         self._peak_feedback = 0.0
         self._pose_enc = cdr.pose_stamped_encoder(p.world_frame)
         self._fb_enc = cdr.wrench_stamped_encoder(p.device_frame)
@@ -179,6 +218,7 @@ class ProbeNode(Node):
         with self._lock:
             if changed.keys() & set(MAPPING):
                 self.map.set_mapping(p.scale, p.offset, rotation_of(p), p.workspace_min, p.workspace_max)
+                self._reacquire_from = self._p_out   # the next pose re-acquires from where the probe is
             if changed.keys() & set(SHAPING):
                 self.shaper.set_limits(p.force_scale, p.max_force_n, p.max_force_rate_n_per_s)
             if changed.keys() & {"local_model_exponent", "local_model_max_stiffness", "stale_timeout_s"}:
@@ -187,10 +227,12 @@ class ProbeNode(Node):
                 self.model.stale_s = p.stale_timeout_s
             if "max_speed_mps" in changed:
                 self.guard.max_speed = p.max_speed_mps
-            if "reacquire_speed_mps" in changed:
-                self.guard.reacquire_speed = p.reacquire_speed_mps
+            if changed.keys() & {"reacquire_speed_mps", "reacquire_time_s"}:
+                self.reacq.set_limits(p.reacquire_time_s, p.reacquire_speed_mps)
             if "reacquire_hold_s" in changed:
                 self.guard.reacquire_hold = p.reacquire_hold_s
+            if "stale_timeout_s" in changed:
+                self.guard.gap = p.stale_timeout_s
         if "watchdog_rate_hz" in changed:
             self._watchdog.set_rate(p.watchdog_rate_hz)
         if "diagnostics_rate_hz" in changed:
@@ -226,19 +268,28 @@ class ProbeNode(Node):
         with self._lock:
             pos, reason = self.guard.filter(v[0:3], v[3:7], now, fid)
         if pos is None:
-            if self.guard.new_cause:                # once per cause; /diagnostics counts them all
+            held = self.guard.should_log(reason, now)   # ≤ 1 line per cause per 5 s; /diagnostics counts all
+            if held is not None:
+                more = f"; {held} more since the last line" if held else ""
                 self.get_logger().warning(
                     f"/operator/pose rejected ({reason}): frame {fid!r}, position {v[0:3]}, orientation "
-                    f"{v[3:7]}; further ones of this cause are counted in /diagnostics, not logged")
+                    f"{v[3:7]}{more}; at most one line per cause every 5 s, all counted in /diagnostics")
             return
         with self._lock:
             self._last_pose_rx = now
             world = self.map.update(pos, v[3:7])
-        if world is None:                       # clutch disengaged: the probe holds
-            return
-        self.n["clamped"] += self.map.clamped
-        pw, qw = world
-        with self._lock:
+            if world is None:                   # clutch disengaged: the probe holds
+                return
+            self.n["clamped"] += self.map.clamped
+            pd, qw = world
+            start = self._reacquire_from
+            self._reacquire_from = None
+            if start is None and reason is not None:        # first, gap, sustained jump: never a step
+                start = self._p_out if self._p_out is not None else self._sim_probe()
+            if start is not None:
+                self.reacq.start(start, pd, now)
+            pw = self._p_out = self.reacq.follow(pd, now)
+            self.n["reacquired"] += self.reacq.active
             if self._rendering(now):            # force at transport speed: for this very pose, first
                 if self._stale_now(now):
                     f = self.shaper.zero(now)
@@ -249,6 +300,14 @@ class ProbeNode(Node):
                 self._send_feedback((sec, nsec), f, now)
         self.pub_pose.publish(self._pose_enc.encode((sec, nsec), (*pw, *qw)))
         self.n["published"] += 1
+
+    def _sim_probe(self):
+        """Where the simulation's probe is (the centre of its last local model), if known: a
+        restarted probe_node re-acquires from there; None before any local model."""
+        if self.n["models"] == 0:
+            return None
+        x0 = self.model.x0
+        return (float(x0[0]), float(x0[1]), float(x0[2]))
 
     def _rendering(self, now: float) -> bool:
         """Feedback comes from the local model: asked for, and a local model is arriving."""
@@ -324,8 +383,11 @@ class ProbeNode(Node):
                 self.get_logger().warning("input stale or clutch disengaged: force feedback zero, probe holds",
                                           throttle_duration_sec=1.0)
             self._stale = stale
-            # while stale, keep the device commanded to zero even if no wrench arrives
-            if stale and now - self._last_feedback_tx >= 1.0 / self.p.watchdog_rate_hz:
+            # while stale, keep the device commanded to zero even if no wrench arrives — once the
+            # simulation has been heard from: before that the loop is not closed and nothing is sent,
+            # so that an operator's first feedback means the simulation is there (issue 16)
+            if (stale and now - self._last_feedback_tx >= 1.0 / self.p.watchdog_rate_hz
+                    and (self._last_wrench_rx is not None or self._last_model_rx is not None)):
                 f = self.shaper.zero(now)
                 t_ns = self.get_clock().now().nanoseconds
                 self._send_feedback(cdr.split_stamp(t_ns), f, now)
@@ -363,7 +425,7 @@ class ProbeNode(Node):
             "poses_received": self.n["poses"], "poses_published": self.n["published"],
             "rejected_nonfinite": rej["nonfinite"], "rejected_jump": rej["jump"],
             "rejected_quaternion": rej["quaternion"], "rejected_frame": rej["frame"],
-            "reacquired_poses": self.guard.reacquired, "reacquiring": self.guard.reacquiring,
+            "reacquired_poses": self.n["reacquired"], "reacquisitions": self.reacq.started, "reacquiring": self.reacq.active or self.guard.reacquiring,
             "clamped_to_workspace": self.n["clamped"], "wrenches_received": self.n["wrenches"],
             "feedback_published": self.n["feedback"], "feedback_saturated": self.shaper.saturated,
             "feedback_rate_limited": self.shaper.rate_limited, "nonfinite_wrenches": self.n["bad_wrench"],

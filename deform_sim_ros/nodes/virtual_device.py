@@ -11,6 +11,12 @@ clock) and moves under the latest ``operator/force_feedback`` (WrenchStamped, in
 or with an empty frame id; other frames are ignored, warned once per frame id). Feedback older
 than ``feedback_timeout_s`` — or none yet — counts as zero. Topic names are relative (a
 namespace moves them). After ``duration_s`` (0 = forever) the node exits 0, as on SIGINT.
+
+It moves only once the loop is closed (deform_sim_ros.ros.loop_gate): operator/pose matched,
+operator/force_feedback matched and a first feedback received (probe_node sends none before
+sim_node's first wrench), logging one line while it waits; after ``start_timeout_s`` without it
+the node stops with exit code 3 naming what was missing. Every published coordinate is a
+normal float: finite (a non-finite state stops the loop) and never subnormal (flushed to 0).
 """
 from __future__ import annotations
 
@@ -29,14 +35,16 @@ from ..core.haptic_device import DeviceParams, HandDevice
 from ..ros import cdr, qos
 from ..ros import params as P
 from ..ros.executor import EXECUTORS, main_exit
+from ..ros.loop_gate import LoopGate
 from ..ros.passivity import PassivityController
 from ..ros.rate import RateLoop
 from .operator_demo import SPEC as _DEMO_SPEC
 from .operator_demo import _motion_from
 
 RO = "the device model and its loop are built at start-up"
+TINY = np.finfo(np.float64).tiny      # smallest normal float (2.2e-308): below it, a coordinate is 0
 _MOTION_PARAMS = ("scene", "motion", "depth", "clearance", "period", "stroke_angle", "flag_point", "settle_s",
-                  "aim_at_particle", "device_scale", "device_offset")
+                  "aim_at_particle", "device_scale", "device_offset", "start_timeout_s")
 
 SPEC = [r for r in _DEMO_SPEC if r.name in _MOTION_PARAMS] + [
     P.Param("rate_hz", 1000.0, "device loop rate: integration step and rate of operator/pose", "Hz",
@@ -97,6 +105,8 @@ class VirtualDevice(Node):
         self.pub = self.create_publisher(PoseStamped, "operator/pose", qos.HAPTIC_PUB)
         self.create_subscription(WrenchStamped, "operator/force_feedback", self._on_feedback, qos.HAPTIC_SUB,
                                  raw=True)
+        self._gate = LoopGate(self, self.pub, "operator/force_feedback", p.start_timeout_s, self._go,
+                              lambda: self._fb_rx is not None)
         self._n_total = int(round(p.duration_s * p.rate_hz)) if p.duration_s > 0 else None
         self._loop = RateLoop(p.rate_hz, self._tick, "virtual_device", on_error=self._loop_error)
         self._t0 = None
@@ -107,6 +117,9 @@ class VirtualDevice(Node):
         self._trace_written = False
 
     def start(self):
+        self._gate.start()              # the device moves once the loop is closed (ros/loop_gate.py)
+
+    def _go(self):
         self._t0 = time.perf_counter()
         self._loop.start()
         d = self.device.params
@@ -114,7 +127,8 @@ class VirtualDevice(Node):
             f"ready: motion {self.motion.kind} at {self.p.rate_hz:g} Hz, hand k_h {d.hand_stiffness_n_per_m} N/m "
             f"b_h {d.hand_damping_n_s_per_m} N·s/m, device m {d.mass_kg} kg b {d.viscous_n_s_per_m} N·s/m "
             f"F_c {d.coulomb_n} N, limit {d.max_force_n} N, duration {self.p.duration_s or 'forever'} s, "
-            f"passivity {'on' if self.p.passivity else 'off (observer only)'}")
+            f"passivity {'on' if self.p.passivity else 'off (observer only)'}, loop closed after "
+            f"{self._gate.waited_s:.2f} s")
 
     def close(self):
         self._loop.stop()
@@ -192,8 +206,10 @@ class VirtualDevice(Node):
             self._n_trace += 1
         if not np.all(np.isfinite(x)):           # cannot happen with finite inputs (core docstring)
             raise FloatingPointError(f"device state not finite: {x}")
+        x[np.abs(x) < TINY] = 0.0                # a subnormal (4.4e-323 seen) never leaves: flushed in the state
+        self.device.v[np.abs(self.device.v) < TINY] = 0.0
         stamp = cdr.split_stamp(self.get_clock().now().nanoseconds)
-        self.pub.publish(self._enc.encode(stamp, (x[0], x[1], x[2], 0.0, 0.0, 0.0, 1.0)))
+        self.pub.publish(self._enc.encode(stamp, (float(x[0]), float(x[1]), float(x[2]), 0.0, 0.0, 0.0, 1.0)))
 
 
 def main():

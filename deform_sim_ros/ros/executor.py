@@ -61,7 +61,8 @@ def spin(executor, context=None) -> None:
 def run_node(factory: Callable[[], object], args=None, bad_input: tuple[type, ...] = ()) -> int:
     """Init rclpy, build the node with ``factory()``, spin it, shut down; the exit code.
 
-    ``factory`` returns a node with optional ``executor_kind`` (str) and ``close()``. Errors of
+    ``factory`` returns a node with optional ``executor_kind`` (str), ``close()`` and
+    ``exit_code`` (set by a node that ends its own spin on an error, e.g. a loop that did not close). Errors of
     the types in ``bad_input`` (besides ParameterError) are configuration errors: one log line,
     exit code 2. Any other exception propagates (traceback, exit code 1).
     """
@@ -82,6 +83,7 @@ def run_node(factory: Callable[[], object], args=None, bad_input: tuple[type, ..
             if hasattr(node, "start"):
                 node.start()
             spin(executor)
+            code = getattr(node, "exit_code", 0) or code    # a node that stopped itself on an error
     except (ParameterError,) + tuple(bad_input) as e:
         _log_error(node, e)
         code = EXIT_BAD_PARAMETER

@@ -18,13 +18,20 @@ A pose is rejected (nothing is published) when
   together through; the cap :data:`MAX_DT_S` (10 ms) means a silence of any length licenses at
   most a v_max · 10 ms step (2 cm at 2 m/s), never a teleport.
 
-Re-acquiring. An offset between device and probe that lasts — a genuine relocation, a device
-re-homed, a sender that jumped and stays there — is not accepted by elapsed time either. While it
-lasts less than ``reacquire_hold_s`` the probe holds (a single glitch moves nothing); then the
-probe moves towards the device at ``reacquire_speed_mps`` (receive time between samples, each
-step capped at MAX_DT_S: no silence or sample burst speeds it up), every such position
-published (``reacquire``), until it reaches the device, which it then follows exactly under (1)
-again. A jump back is an offset like any other. Speeds are in the device frame, m/s.
+Re-acquiring. An offset that lasts — a genuine relocation, a device re-homed, a sender that
+jumped and stays there — is not accepted by elapsed time either. While it lasts less than
+``reacquire_hold_s`` the probe holds (a single glitch moves nothing); then the guard takes the
+device's pose as its new reference and reports it as ``reacquire``: the node does not follow it
+in a step but starts a re-acquisition (:mod:`.reacquire`: the probe approaches along a critically
+damped path). The first pose after a silence longer than ``gap_s`` (the node's stale timeout: the
+probe held, the force was zero) is reported as ``gap`` and re-acquired the same way, whatever the
+distance; the very first pose as ``first``. A jump back is an offset like any other.
+Speeds are in the device frame, m/s.
+
+Warnings. :meth:`PoseGuard.should_log` rate-limits the node's log lines per cause: the first
+rejection of a cause is logged at once, then at most one line per :data:`LOG_PERIOD_S` (with the
+count since the last line), whatever the stream does (an alternating stream opened a new jump
+episode every 10 ms: 291 lines in one second).
 """
 from __future__ import annotations
 
@@ -33,11 +40,14 @@ import math
 MIN_DT_S = 1e-3
 MAX_DT_S = 0.01
 QUAT_NORM_TOL = 0.1
+LOG_PERIOD_S = 5.0
 NONFINITE = "nonfinite"
 QUATERNION = "quaternion"
 FRAME = "frame"
 JUMP = "jump"
 REACQUIRE = "reacquire"
+GAP = "gap"
+FIRST = "first"
 REJECTIONS = (NONFINITE, QUATERNION, FRAME, JUMP)
 
 
@@ -54,34 +64,38 @@ class PoseGuard:
 
     ``frame_id``: the expected frame ('' accepts any). :attr:`new_cause` tells after each call
     whether a rejection is the first of its cause (per reason; per frame id for ``frame``; per
-    episode for ``jump``): the node warns once per cause and counts the rest.
+    episode for ``jump``); :meth:`should_log` says whether the node logs it (module docstring).
     """
 
-    def __init__(self, max_speed_mps: float = 2.0, frame_id: str = "", reacquire_speed_mps: float = 0.1,
-                 reacquire_hold_s: float = 0.1) -> None:
-        for name, v in (("max_speed_mps", max_speed_mps), ("reacquire_speed_mps", reacquire_speed_mps)):
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name}: got {v!r}; allowed: a finite number > 0 m/s")
+    def __init__(self, max_speed_mps: float = 2.0, frame_id: str = "", reacquire_hold_s: float = 0.1,
+                 gap_s: float = math.inf) -> None:
+        if not (math.isfinite(max_speed_mps) and max_speed_mps > 0):
+            raise ValueError(f"max_speed_mps: got {max_speed_mps!r}; allowed: a finite number > 0 m/s")
         if not (math.isfinite(reacquire_hold_s) and reacquire_hold_s >= 0):
             raise ValueError(f"reacquire_hold_s: got {reacquire_hold_s!r}; allowed: a finite number ≥ 0 s")
+        if not gap_s > 0:
+            raise ValueError(f"gap_s: got {gap_s!r}; allowed: a number > 0 s")
         self.max_speed = float(max_speed_mps)
         self.frame_id = frame_id
-        self.reacquire_speed = float(reacquire_speed_mps)
         self.reacquire_hold = float(reacquire_hold_s)
+        self.gap = float(gap_s)
         self.accepted = 0
-        self.reacquired = 0                       # positions published while re-acquiring
+        self.reacquired = 0                       # re-acquisitions started (first, gap, sustained jump)
         self.rejected = {r: 0 for r in REJECTIONS}
         self.last_speed = 0.0
         self.new_cause = False
         self._causes: set = set()
+        self._log_next: dict = {}                 # cause → earliest time of its next log line
+        self._log_held: dict = {}                 # cause → rejections not logged since its last line
         self._out: tuple[float, float, float] | None = None
         self._t_out = 0.0
         self._t_prev = 0.0
+        self._t_any = -math.inf
         self._offset_since: float | None = None
 
     @property
     def reacquiring(self) -> bool:
-        """Whether the device is offset from the probe (held or being re-acquired)."""
+        """Whether the device is offset from its last accepted pose (the probe holds)."""
         return self._offset_since is not None
 
     def _reject(self, reason: str, cause) -> tuple[None, str]:
@@ -90,13 +104,25 @@ class PoseGuard:
         self._causes.add(cause)
         return None, reason
 
+    def should_log(self, reason: str, now: float) -> int | None:
+        """After a rejection of ``reason`` at ``now`` (s): None to stay silent, else the number of
+        rejections of that reason left unlogged since its previous line (0 the first time). At
+        most one line per reason per :data:`LOG_PERIOD_S`."""
+        if now < self._log_next.get(reason, -math.inf):
+            self._log_held[reason] = self._log_held.get(reason, 0) + 1
+            return None
+        self._log_next[reason] = now + LOG_PERIOD_S
+        return self._log_held.pop(reason, 0)
+
     def filter(self, position, orientation, recv_s: float, frame_id: str = ""):
         """(position to publish or None, reason or None) for a pose received at ``recv_s`` (s).
 
-        Reason None: the device pose itself; ``reacquire``: a bounded-speed step towards it;
-        one of :data:`REJECTIONS`: nothing to publish.
+        Reason None: follow the device pose; ``first``, ``gap``, ``reacquire``: the device pose,
+        to be re-acquired (not followed in a step); one of :data:`REJECTIONS`: nothing to publish.
         """
         self.new_cause = False
+        silent = recv_s - self._t_any > self.gap      # no pose at all (valid or not) for gap_s
+        self._t_any = recv_s
         if not all(math.isfinite(v) for v in tuple(position) + tuple(orientation)):
             return self._reject(NONFINITE, NONFINITE)
         if not unit_quaternion_ok(orientation):
@@ -105,29 +131,21 @@ class PoseGuard:
             return self._reject(FRAME, (FRAME, frame_id))
         p = (float(position[0]), float(position[1]), float(position[2]))
         if self._out is None:
-            return self._take(p, recv_s, None)
-        gap = min(max(recv_s - self._t_prev, 0.0), MAX_DT_S)     # since the previous valid sample
+            return self._take(p, recv_s, FIRST)
+        if silent:
+            return self._take(p, recv_s, GAP)
         self._t_prev = recv_s
         d = math.dist(p, self._out)
         if self._offset_since is not None and recv_s - self._offset_since >= self.reacquire_hold:
-            step = self.reacquire_speed * gap                     # re-acquiring: bounded speed to the end
-            if d <= step:
-                return self._take(p, recv_s, REACQUIRE)
-        else:
-            dt = min(max(recv_s - self._t_out, MIN_DT_S), MAX_DT_S)
-            if d <= self.max_speed * dt:
-                self.last_speed = d / dt
-                return self._take(p, recv_s, None)
-            if self._offset_since is None:
-                self._offset_since = recv_s
-                self._causes.discard(JUMP)                       # a new episode warns again
-            return self._reject(JUMP, JUMP)
-        s = step / d
-        o = self._out
-        self._out = (o[0] + s * (p[0] - o[0]), o[1] + s * (p[1] - o[1]), o[2] + s * (p[2] - o[2]))
-        self._t_out = recv_s
-        self.reacquired += 1
-        return self._out, REACQUIRE
+            return self._take(p, recv_s, REACQUIRE)
+        dt = min(max(recv_s - self._t_out, MIN_DT_S), MAX_DT_S)
+        if d <= self.max_speed * dt:
+            self.last_speed = d / dt
+            return self._take(p, recv_s, None)
+        if self._offset_since is None:
+            self._offset_since = recv_s
+            self._causes.discard(JUMP)                       # a new episode
+        return self._reject(JUMP, JUMP)
 
     def _take(self, p, recv_s, reason):
         self._out, self._t_out, self._t_prev = p, recv_s, recv_s
@@ -139,6 +157,6 @@ class PoseGuard:
         return p, reason
 
     def reset(self) -> None:
-        """Forget the reference (the next valid pose is taken whatever its position)."""
+        """Forget the reference (the next valid pose is a ``first`` one)."""
         self._out = None
         self._offset_since = None
