@@ -16,6 +16,7 @@
     reacquire_hold_s: 0.1            # s, a device offset from the probe lasting this long is re-acquired
     reacquire_speed_mps: 0.1         # m/s, a re-acquiring probe closes its offset from the device at most this fast
     reacquire_time_s: 0.05           # s, time constant of that critically damped approach (first pose, gap, mapping change)
+    reacquire_force_rate_n_per_s: 100.0  # N/s, soft start: force rate limit (per device tick) while re-acquiring
     world_frame: world
     device_frame: device
     wrench_command_topic: ""         # e.g. /phantom/force_feedback (geometry_msgs/Wrench); empty: off

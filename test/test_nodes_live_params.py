@@ -105,9 +105,9 @@ def test_probe_node_force_limit_and_mapping_are_live_and_bad_values_are_refused(
     assert params.get("max_force_n") == (1.0, ParameterType.PARAMETER_DOUBLE)
 
     # refused with the start-up reason; the old value stays, in force and on the service
-    for value, needle in ((-1.0, "parameter 'max_force_n' = -1.0: allowed a finite number in (0, 100] N"),
-                          ("abc", "parameter 'max_force_n' = 'abc': allowed a finite number in (0, 100] N"),
-                          (500, "parameter 'max_force_n' = 500.0: allowed a finite number in (0, 100] N")):
+    for value, needle in ((-1.0, "parameter 'max_force_n' = -1.0: allowed a finite number in [0.01, 20] N"),
+                          ("abc", "parameter 'max_force_n' = 'abc': allowed a finite number in [0.01, 20] N"),
+                          (20.5, "parameter 'max_force_n' = 20.5: allowed a finite number in [0.01, 20] N")):
         ok, reason = params.set("max_force_n", value)
         assert not ok and reason == needle
         assert params.get("max_force_n") == (1.0, ParameterType.PARAMETER_DOUBLE)

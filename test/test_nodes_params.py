@@ -100,7 +100,7 @@ def test_node_classes_live_at_module_level_and_the_core_cli_imports_no_ros():
 
 @pytest.mark.timeout(180)
 @pytest.mark.parametrize("node, params, needle", [
-    ("probe_node", {"max_force_n": -1.0}, "'max_force_n' = -1.0: allowed a finite number in (0, 100] N"),
+    ("probe_node", {"max_force_n": -1.0}, "'max_force_n' = -1.0: allowed a finite number in [0.01, 20] N"),
     ("probe_node", {"workspace_min": [0.0, 0.0, 0.0], "workspace_max": [1.0, -1.0, 1.0]}, "'workspace_max'"),
     ("probe_node", {"max_forse_n": 3.0}, "'max_forse_n'"),                     # a typo is not ignored
     ("sim_node", {"scene": "no_such_scene"}, "'scene' = 'no_such_scene'"),
@@ -120,10 +120,12 @@ def test_operator_demo_publishes_at_1khz_and_ends_by_itself(launch, graph):
     from conftest import wait_until
 
     poses = graph.collect("/operator/pose", PoseStamped)
-    pub_probe = launch("operator_demo", params={"motion": "hold", "duration_s": 1.0}, log_name="warmup")
+    # no simulation here: start_timeout_s 0 starts the script at once (the loop gate is tested below)
+    pub_probe = launch("operator_demo", params={"motion": "hold", "duration_s": 1.0, "start_timeout_s": 0.0},
+                       log_name="warmup")
     # wait for discovery with a first short run, then count a full one
     assert pub_probe.wait(timeout=120) == 0, pub_probe.text()
-    p = launch("operator_demo", params={"motion": "press", "duration_s": 4.0, "depth": 0.01})
+    p = launch("operator_demo", params={"motion": "press", "duration_s": 4.0, "depth": 0.01, "start_timeout_s": 0.0})
     p.wait_for_log("ready", 120)
     assert p.wait(timeout=120) == 0, p.text()
     assert "script done: 4000 poses" in p.text()                 # exact count from the schedule
@@ -132,3 +134,32 @@ def test_operator_demo_publishes_at_1khz_and_ends_by_itself(launch, graph):
     assert z.min() < 0.1 + 0.01 - 0.009                           # pressed below the surface ...
     assert z.max() > 0.1 + 0.01 + 0.019                           # ... and released above it
     assert all(m.header.frame_id == "device" for _, m in graph.snapshot(poses)[-10:])
+
+
+@pytest.mark.timeout(180)
+def test_operator_demo_does_not_move_before_the_loop_closes_and_fails_after_start_timeout(launch, graph):
+    """No probe_node: the loop never closes. One line says what it waits for, nothing is
+    published, and after start_timeout_s the node stops with exit code 3 naming what was missing."""
+    from geometry_msgs.msg import PoseStamped
+
+    from deform_sim_ros.ros.loop_gate import EXIT_LOOP_NOT_CLOSED
+
+    poses = graph.collect("/operator/pose", PoseStamped)      # a subscriber: the pose side is matched
+    p = launch("operator_demo", params={"motion": "press", "duration_s": 2.0, "start_timeout_s": 3.0})
+    assert p.wait(timeout=120) == EXIT_LOOP_NOT_CLOSED, p.text()
+    text = p.text()
+    waiting = [ln for ln in text.splitlines() if "waiting for the loop to close" in ln]
+    assert len(waiting) == 1 and "operator/force_feedback" in waiting[0], text
+    fatal = [ln for ln in text.splitlines() if "did not close within start_timeout_s = 3 s" in ln]
+    assert fatal and "a publisher of operator/force_feedback" in fatal[0], text
+    assert len(poses) == 0 and "script done" not in text                  # nothing moved
+
+
+def test_start_timeout_s_is_validated_like_the_others():
+    pytest.importorskip("rclpy")
+    from deform_sim_ros.nodes import operator_demo, virtual_device
+
+    for mod in (operator_demo, virtual_device):
+        assert P.validate(mod.SPEC, {}).start_timeout_s == 180.0
+        with pytest.raises(P.ParameterError, match=r"'start_timeout_s' = -1.0: allowed a finite number in \[0, 3600\] s"):
+            P.validate(mod.SPEC, {"start_timeout_s": -1.0})

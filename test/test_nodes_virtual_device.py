@@ -14,18 +14,20 @@ K_H = 200.0
 
 
 def test_pressing_the_sphere_the_device_stops_short_of_the_target_by_F_over_k_h(launch, graph):
-    sim = launch("sim_node", params={"scene": "sphere", "mesh_rate_hz": 0.0})
-    probe = launch("probe_node")
     poses = graph.collect("/operator/pose", PoseStamped)
     fb = graph.collect("/operator/force_feedback", WrenchStamped)
-    sim.wait_for_log("ready", 90)
-    probe.wait_for_log("ready", 60)
+    # all three at once, as `ros2 launch` starts them: the device waits for the loop to close
+    # (sim_node compiles and loads first) before it moves
     # target: 1 cm below the rest surface at the top of the sphere, held 0.3·4 s … 0.5·4 s of each cycle
     dev = launch("virtual_device", params_file=REPO / "config" / "virtual_device.yaml",
                  params={"motion": "press", "depth": 0.01, "period": 4.0, "hand_stiffness_n_per_m": K_H,
                          "duration_s": 13.0})
-    dev.wait_for_log("ready", 60)
+    sim = launch("sim_node", params={"scene": "sphere", "mesh_rate_hz": 0.0})
+    probe = launch("probe_node")
+    dev.wait_for_log("ready", 150)
     assert dev.wait(90) == 0, dev.text()[-3000:]
+    log = dev.text()
+    assert log.count("waiting for the loop to close") == 1 and "loop closed after" in log, log[-3000:]
     z_target = 0.0 + 0.1 + 0.01 - 0.01                        # sphere centre + radius + probe radius − depth
     p = graph.snapshot(poses)
     f = graph.snapshot(fb)
@@ -50,11 +52,12 @@ def test_pressing_the_sphere_the_device_stops_short_of_the_target_by_F_over_k_h(
     assert np.median(expected) > 0.002                         # a force the hand notices: ≥ 2 mm of offset
     # the penetration is smaller than the target's by F/k_h, within Coulomb's band F_c/k_h and 0.3 mm
     assert np.median(np.abs(offset - expected)) <= 0.04 / K_H + 3e-4
-    # once the loop is closed (from the cycle after the first felt force on) it never goes where
-    # the target goes (before, while discovery completes, the hand pushes open loop)
-    closed = t > tf[np.argmax(fz > 0.3)] + 4.0
-    assert closed.sum() > 2000
-    assert z[closed].min() > z_target, z[closed].min()
+    # the loop is closed from the device's first pose on: not even the first press goes where the
+    # target goes (before the start gate, the hand pushed open loop for 0.4–1.1 s in the first cycle)
+    assert z.min() > z_target, z.min()
+    xyz = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z] for _, m in p])
+    tiny = np.finfo(np.float64).tiny
+    assert np.all((xyz == 0.0) | (np.abs(xyz) >= tiny))      # normal floats only: no subnormal left the device
     probe.stop(signal.SIGINT)
     sim.stop(signal.SIGINT)
 

@@ -283,3 +283,21 @@ def test_guard_rejects_bad_configuration():
         PoseGuard(reacquire_hold_s=-1.0)
     with pytest.raises(ValueError, match="max_speed_mps"):
         PoseGuard(max_speed_mps=math.nan)
+
+
+def test_reacquisition_steps_by_the_device_clock_bounded_by_the_receive_clock():
+    # poses stamped 1 ms apart arrive bunched (5 at once after a 5 ms stall): each still advances
+    # one device tick, so the force changes by the same small step per tick
+    r = Reacquisition(time_constant_s=0.05, max_speed_mps=0.1)
+    r.start((0.0, 0.0, 0.13), (0.0, 0.0, 0.10), 0.0, 0.0)
+    z = [r.follow((0.0, 0.0, 0.10), 0.005, k * 1e-3)[2] for k in range(1, 6)]      # all received at 5 ms
+    ref = Reacquisition(time_constant_s=0.05, max_speed_mps=0.1)
+    ref.start((0.0, 0.0, 0.13), (0.0, 0.0, 0.10), 0.0, 0.0)
+    assert z == [ref.follow((0.0, 0.0, 0.10), k * 1e-3, k * 1e-3)[2] for k in range(1, 6)]   # as if received on time
+    # a stamp far in the future licenses nothing: the receive clock (≥ 1 ms floor) bounds the step
+    a = r.follow((0.0, 0.0, 0.10), 0.006, 1000.0)[2]
+    assert z[-1] - a <= 0.1 * 1e-3 + 1e-12
+    # stamps that do not advance (a sender that does not stamp): the receive clock alone
+    r.start((0.0, 0.0, 0.13), (0.0, 0.0, 0.10), 1.0, 0.0)
+    b = r.follow((0.0, 0.0, 0.10), 1.002, 0.0)[2]
+    assert 0.0 < 0.13 - b <= 0.1 * 2e-3 + 1e-12

@@ -74,7 +74,7 @@ from ..ros.executor import EXECUTORS, main_exit
 from ..ros.feedback import ForceShaper
 from ..ros.local_model import LOCAL_MODEL_FIELDS, LocalContactModel
 from ..ros.pose_guard import JUMP, PoseGuard
-from ..ros.reacquire import Reacquisition
+from ..ros.reacquire import Reacquisition, device_step
 from ..ros.rate import RateLoop
 from ..ros.teleop import TeleopMap, quat_from_rpy
 
@@ -92,6 +92,9 @@ MIN_FORCE_SCALE = 0.01           # a scale below 1 % renders a 5 N contact as < 
 MIN_FORCE_RATE_N_PER_S = 1.0     # slower, and a 3.3 N contact takes longer than 3 s to be felt
 MIN_STALE_TIMEOUT_S = 0.01       # shorter than ten 1 kHz periods: ordinary jitter would zero the feedback
 MAX_STALE_TIMEOUT_S = 0.5        # longer, and a silent operator is pushed by a force half a second old
+SOFT_START_TAUS = 10.0           # the soft start lasts ≥ 10 reacquire_time_s: the critically damped rest
+                                 # (1 + 10)·e^{−10} = 5·10⁻⁴ of the offset (simulation's proxy, same τ)
+SOFT_START_MAX_EXTRA_S = 1.0     # and ends ≤ 1 s later even off target (a contact whose own force steps)
 
 SPEC = [
     P.Param("scale", 1.0, "world metres per device metre", "", low=0.0, high=100.0, low_open=True),
@@ -123,6 +126,9 @@ SPEC = [
     P.Param("reacquire_time_s", 0.05, "time constant 1/ω of the critically damped re-acquisition (first pose, "
             "after a gap, a jump or a mapping change; as the scene's contact.reacquire_time)", "s",
             low=0.005, high=2.0),
+    P.Param("reacquire_force_rate_n_per_s", 100.0, "soft start: limit of |d(force feedback)/dt| per device tick "
+            "while re-acquiring (and for 10 reacquire_time_s after a first pose, while the simulation's proxy "
+            "presses in), until the feedback is on target", "N/s", low=MIN_FORCE_RATE_N_PER_S, high=1.0e6),
     P.Param("world_frame", "world", "frame_id of probe/pose",
             read_only="the frames of a running session's messages do not change"),
     P.Param("device_frame", "device", "frame_id of operator/force_feedback",
@@ -176,6 +182,10 @@ class ProbeNode(Node):
         self.reacq = Reacquisition(p.reacquire_time_s, p.reacquire_speed_mps)
         self._p_out: tuple[float, float, float] | None = None     # the last published probe centre, world
         self._reacquire_from: tuple[float, float, float] | None = None   # set by a mapping change
+        self._soft = False              # soft start of the force (reacquire_force_rate_n_per_s) on
+        self._soft_until = 0.0
+        self._pose_ts = self._pose_t = 0.0      # stamp and receive time of the previous pose
+        self._stamp_base: int | None = None
         self.shaper = ForceShaper(p.force_scale, p.max_force_n, p.max_force_rate_n_per_s)
         self._lock = threading.Lock()
         self._last_pose_rx: float | None = None
@@ -286,20 +296,40 @@ class ProbeNode(Node):
             self._reacquire_from = None
             if start is None and reason is not None:        # first, gap, sustained jump: never a step
                 start = self._p_out if self._p_out is not None else self._sim_probe()
+            ts_ns = sec * 1_000_000_000 + nsec  # the device's clock: smooth per device tick
+            if self._stamp_base is None:
+                self._stamp_base = ts_ns
+            ts = (ts_ns - self._stamp_base) * 1e-9  # s since the first stamp: exact to the ns
+            h = device_step(ts, now, self._pose_ts, self._pose_t)
+            self._pose_ts, self._pose_t = ts, now
+            if reason is not None or start is not None:     # the force comes in softly too
+                self._soft, self._soft_until = True, now + SOFT_START_TAUS * self.p.reacquire_time_s
             if start is not None:
-                self.reacq.start(start, pd, now)
-            pw = self._p_out = self.reacq.follow(pd, now)
+                self.reacq.start(start, pd, now, ts)
+            pw = self._p_out = self.reacq.follow(pd, now, ts)
             self.n["reacquired"] += self.reacq.active
             if self._rendering(now):            # force at transport speed: for this very pose, first
                 if self._stale_now(now):
                     f = self.shaper.zero(now)
                 else:
                     fw = self.model.render(now, pw)
-                    f = self.shaper.shape(self.map.force_to_device(fw), now)
+                    f = self._shape(fw, now, h)
                     self.n["rendered"] += 1
                 self._send_feedback((sec, nsec), f, now)
         self.pub_pose.publish(self._pose_enc.encode((sec, nsec), (*pw, *qw)))
         self.n["published"] += 1
+
+    def _shape(self, fw, now: float, dt: float | None = None):
+        """sat(k·Rᵀ·f_w), rate-limited; during a soft start at reacquire_force_rate_n_per_s, which
+        ends once the re-acquisition is over, its minimum time has passed and the output is on
+        target (so that the normal rate limit never takes over from a lagging output)."""
+        soft = self._soft
+        f = self.shaper.shape(self.map.force_to_device(fw), now, dt,
+                              self.p.reacquire_force_rate_n_per_s if soft else None)
+        if soft and now >= self._soft_until and not self.reacq.active and (
+                self.shaper.lag == 0.0 or now >= self._soft_until + SOFT_START_MAX_EXTRA_S):
+            self._soft = False          # on target, or a contact whose own force keeps stepping
+        return f
 
     def _sim_probe(self):
         """Where the simulation's probe is (the centre of its last local model), if known: a
@@ -358,7 +388,7 @@ class ProbeNode(Node):
             elif self._stale_now(now):
                 f = self.shaper.zero(now)
             else:
-                f = self.shaper.shape(self.map.force_to_device(v[0:3]), now)
+                f = self._shape(v[0:3], now)
             self._send_feedback((sec, nsec), f, now)
 
     def _send_feedback(self, stamp, f, now):

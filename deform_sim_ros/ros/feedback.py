@@ -32,6 +32,7 @@ class ForceShaper:
         self.last = (0.0, 0.0, 0.0)
         self.set_limits(force_scale, max_force_n, max_rate_n_per_s)
         self._t_last: float | None = None
+        self.lag = 0.0
         self.saturated = 0          # outputs whose target was saturated
         self.rate_limited = 0       # outputs that the rate limit held back
 
@@ -53,8 +54,12 @@ class ForceShaper:
             s = self.f_max / n
             self.last = (lx * s, ly * s, lz * s)
 
-    def shape(self, f_device, t_s: float) -> tuple[float, float, float]:
-        """Output force for the target ``f_device`` (N, before scaling) at time ``t_s`` (s, monotonic)."""
+    def shape(self, f_device, t_s: float, dt: float | None = None,
+              rate: float | None = None) -> tuple[float, float, float]:
+        """Output force for the target ``f_device`` (N, before scaling) at time ``t_s`` (s, monotonic).
+        ``dt`` (s) replaces the step since the previous output (the device's clock, for a
+        feedback that answers a pose); ``rate`` (N/s) a lower rate limit for this output (a soft
+        start: min(rate, Ḟ_max) applies)."""
         x, y, z = (self.k * float(f_device[0]), self.k * float(f_device[1]), self.k * float(f_device[2]))
         if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
             x = y = z = 0.0
@@ -63,12 +68,18 @@ class ForceShaper:
             s = self.f_max / n
             x, y, z = x * s, y * s, z * s
             self.saturated += 1
-        dt = FIRST_DT_S if self._t_last is None else min(max(t_s - self._t_last, 0.0), MAX_DT_S)
+        if self._t_last is None:
+            dt = FIRST_DT_S
+        elif dt is None:
+            dt = min(max(t_s - self._t_last, 0.0), MAX_DT_S)
+        else:
+            dt = min(max(dt, 0.0), MAX_DT_S)
         self._t_last = t_s
         lx, ly, lz = self.last
         dx, dy, dz = x - lx, y - ly, z - lz
         dn = math.sqrt(dx * dx + dy * dy + dz * dz)
-        step = self.rate * dt
+        step = (self.rate if rate is None else min(rate, self.rate)) * dt
+        self.lag = max(dn - step, 0.0)  # N the rate limit holds back in this output (0: on target)
         if dn > step:
             s = step / dn
             x, y, z = lx + dx * s, ly + dy * s, lz + dz * s

@@ -12,8 +12,14 @@ bounded by v_r (``reacquire_speed_mps``, m/s, world). Without the bound, e(t) = 
 the critically damped approach of the simulation's proxy after a jump (core/contact.py, its
 ``contact.reacquire_time``), no overshoot (the probe never goes deeper than the device), the
 probe's velocity continuous (ė₀ = 0: it keeps the device's), the device's own motion felt at
-once. Each update integrates (1) exactly over the receive-time step h (capped at
-:data:`MAX_DT_S`: no silence licenses a large step)
+once. Each update integrates (1) exactly over the step h of the device's own clock (the poses'
+stamps: the force then changes smoothly per device tick even when the network bunches poses),
+bounded by the receive-time step (floored at :data:`MIN_DT_S`, 1 ms: a far-future stamp licenses
+nothing) and capped at :data:`MAX_DT_S` (no silence licenses a large step):
+
+    h = clamp(min(Δt_stamp, max(Δt_rx, MIN_DT_S)), 0, MAX_DT_S)
+
+(Δt_rx alone when the stamps do not advance: a sender that does not stamp its poses).
 
     E = e^{−ωh},   e' = (e + (ė + ω e) h) E,   ė' = (ė − ω (ė + ω e) h) E              (2)
 
@@ -30,7 +36,15 @@ from __future__ import annotations
 import math
 
 MAX_DT_S = 0.01
+MIN_DT_S = 1e-3
 CATCH_M = 1e-5
+
+
+def device_step(stamp: float, t: float, stamp_prev: float, t_prev: float) -> float:
+    """h (s) of the device's clock between two poses: min(Δt_stamp, max(Δt_rx, MIN_DT_S)), Δt_rx
+    alone when the stamps do not advance, clamped to [0, MAX_DT_S] (module docstring)."""
+    dts, dtr = stamp - stamp_prev, t - t_prev
+    return min(max(min(dts, max(dtr, MIN_DT_S)) if dts > 0.0 else dtr, 0.0), MAX_DT_S)
 
 
 class Reacquisition:
@@ -42,7 +56,8 @@ class Reacquisition:
         self.de = (0.0, 0.0, 0.0)
         self.active = False
         self.started = 0            # re-acquisitions started
-        self._t: float | None = None
+        self._t = 0.0
+        self._ts = 0.0
 
     def set_limits(self, time_constant_s: float, max_speed_mps: float) -> None:
         for name, v in (("time_constant_s", time_constant_s), ("max_speed_mps", max_speed_mps)):
@@ -51,24 +66,30 @@ class Reacquisition:
         self.omega = 1.0 / float(time_constant_s)
         self.v_max = float(max_speed_mps)
 
-    def start(self, p_start, p_device, t: float) -> None:
+    def start(self, p_start, p_device, t: float, stamp: float | None = None) -> None:
         """Begin at the probe position ``p_start`` (m) with the device mapped at ``p_device`` (m),
-        at time ``t`` (s); an offset within CATCH_M starts nothing."""
+        received at ``t`` (s, monotonic) with the device's ``stamp`` (s; None: ``t``); an offset
+        within CATCH_M starts nothing."""
         e = (float(p_start[0]) - float(p_device[0]), float(p_start[1]) - float(p_device[1]),
              float(p_start[2]) - float(p_device[2]))
         if not all(math.isfinite(c) for c in e) or math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2]) <= CATCH_M:
             self.active = False
             return
-        self.e, self.de, self.active, self._t = e, (0.0, 0.0, 0.0), True, float(t)
+        self.e, self.de, self.active = e, (0.0, 0.0, 0.0), True
+        self._t, self._ts = float(t), float(t if stamp is None else stamp)
         self.started += 1
 
-    def follow(self, p_device, t: float) -> tuple[float, float, float]:
-        """The probe position (m) for the device mapped at ``p_device`` (m) at time ``t`` (s)."""
+    def follow(self, p_device, t: float, stamp: float | None = None) -> tuple[float, float, float]:
+        """The probe position (m) for the device mapped at ``p_device`` (m), received at ``t``
+        (s, monotonic) with the device's ``stamp`` (s; None: ``t``)."""
         px, py, pz = float(p_device[0]), float(p_device[1]), float(p_device[2])
         if not self.active:
             return px, py, pz
-        h = min(max(t - self._t, 0.0), MAX_DT_S)
+        ts = t if stamp is None else stamp
+        h = device_step(ts, t, self._ts, self._t)
         self._t = t
+        if ts > self._ts:
+            self._ts = ts
         if h > 0.0:
             w = self.omega
             E = math.exp(-w * h)
