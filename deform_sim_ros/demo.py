@@ -7,8 +7,9 @@
 The graph of ``launch/teleop.launch.py``, with the same options (``--scene --namespace
 --record/--no-record --params-file --use-sim-time --operator --motion``; ``ros2 launch`` is not
 installable here). Starts, as subprocesses in process groups of their own, ``recorder`` (if the
-package has it), ``sim_node`` (scene sphere_fem, or ``--scene sphere|flag``), ``probe_node`` and
-the operator — by default ``virtual_device`` (a modelled hand holding a simulated device, closed
+package has it), ``sim_node`` (scene sphere_fem, or ``--scene sphere|flag``), ``probe_node`` once
+sim_node has logged "ready", and, once probe_node has, the operator (which moves only once its
+loop is closed: deform_sim_ros/ros/loop_gate.py) — by default ``virtual_device`` (a modelled hand holding a simulated device, closed
 loop: it feels the force), or with ``--operator operator_demo`` the open-loop script — moving
 press for the sphere, push_flag for the flag (``--motion`` overrides), each with its YAML file
 from config/, then ``--params-file`` if given, under ``--namespace`` if given. The recorder
@@ -52,7 +53,7 @@ NAMESPACE_RE = re.compile(r"^(/[A-Za-z_][A-Za-z0-9_]*)+$")
 def in_namespace(topic: str, namespace: str) -> str:
     """The absolute name of a session topic under ``namespace`` ('' or '/robot1')."""
     return topic if not namespace or topic in GLOBAL_TOPICS else namespace + topic
-STARTUP_TIMEOUT_S = 90.0
+STARTUP_TIMEOUT_S = 180.0      # sim_node compiles before "ready": up to 114 s seen on a cold, busy machine
 OPERATORS = ("virtual_device", "operator_demo")
 STOP_TIMEOUT_S = 15.0
 
@@ -333,10 +334,13 @@ def main(argv=None) -> int:
             sim_params["mesh_rate_hz"] = a.mesh_rate
         if a.use_sim_time:
             sim_params["publish_clock"] = "true"
-        children.append(Child("sim_node", _node_argv("sim_node", files("sim_node.yaml"), sim_params, ns),
-                              env, log_dir))
-        children.append(Child("probe_node", _node_argv("probe_node", files("probe.yaml"), dict(sim_time), ns),
-                              env, log_dir))
+        sim = Child("sim_node", _node_argv("sim_node", files("sim_node.yaml"), sim_params, ns), env, log_dir)
+        children.append(sim)
+        # in order, as teleop.launch.py: probe_node once sim_node is ready, the operator once probe_node is
+        _wait(children, lambda: "ready: " in sim.text(), "sim_node did not get ready", deadline)
+        probe = Child("probe_node", _node_argv("probe_node", files("probe.yaml"), dict(sim_time), ns), env, log_dir)
+        children.append(probe)
+        _wait(children, lambda: "ready: " in probe.text(), "probe_node did not get ready", deadline)
         if record:      # the bag holds the session from rest: every publisher matched before the operator moves
             wanted = [f"matched {in_namespace(t, ns)} " for t in MATCH_BEFORE_OPERATOR]
             _wait(children, lambda: all(w in rec.text() for w in wanted),

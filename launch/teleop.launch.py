@@ -19,13 +19,19 @@ Arguments (``ros2 launch deform_sim_ros teleop.launch.py --show-args``):
 - ``motion``       the operator's script: auto, press, stroke, push_flag, hold (default auto)
 - ``bag``          the recorder's output directory (default: bags/session_<UTC time>)
 
+The session starts in order: the recorder, sim_node, probe_node once sim_node has logged "ready"
+(kernels compiled, scene loaded: up to two minutes on a cold, busy machine), the operator once
+probe_node has; the operator then moves only once its loop is closed (a first feedback: see
+deform_sim_ros/ros/loop_gate.py, ``start_timeout_s``).
+
 On a machine without ``ros2 launch`` the same graph is ``demo_session`` (deform_sim_ros/demo.py),
 which takes the same options (``--scene --namespace --record/--no-record --params-file
 --use-sim-time --operator --motion --out``) and also waits until the recorder's subscriptions are
 matched before it starts the operator, so that its bag re-simulates exactly.
 """
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument
+from launch.actions import DeclareLaunchArgument, RegisterEventHandler
+from launch.event_handlers import OnProcessIO
 from launch.conditions import IfCondition
 from launch.substitutions import EqualsSubstitution, IfElseSubstitution, LaunchConfiguration, PathJoinSubstitution
 from launch_ros.actions import Node
@@ -58,6 +64,26 @@ def generate_launch_description():
         return Node(package=PACKAGE, executable=executable, namespace=namespace, output="screen",
                     parameters=parameters(own, **values), condition=condition)
 
+    def after_ready(target, actions):
+        """Start ``actions`` once ``target`` has logged its "ready: ..." line (once)."""
+        started = []
+
+        def on_io(event):
+            if not started and b"ready: " in event.text:     # the node's "ready: ..." log line
+                started.append(True)
+                return actions
+            return None
+        return RegisterEventHandler(OnProcessIO(target_action=target, on_stdout=on_io, on_stderr=on_io))
+
+    sim = node("sim_node", "sim_node.yaml", scene=scene, publish_clock=use_sim_time)
+    probe = node("probe_node", "probe.yaml")
+    operators = [
+        node("virtual_device", "virtual_device.yaml", IfCondition(EqualsSubstitution(operator, "virtual_device")),
+             scene=scene, motion=motion),
+        node("operator_demo", "operator_demo.yaml", IfCondition(EqualsSubstitution(operator, "operator_demo")),
+             scene=scene, motion=motion),
+    ]
+
     return LaunchDescription([
         DeclareLaunchArgument("scene", default_value="sphere_fem",
                               description="scene: a shipped name (config/<name>.yaml) or a scene file"),
@@ -81,10 +107,10 @@ def generate_launch_description():
              condition=IfCondition(record),
              parameters=[{"output": bag, "use_sim_time": use_sim_time,
                           "custom_data": [["scene=", scene], "source=teleop.launch.py"]}]),
-        node("sim_node", "sim_node.yaml", scene=scene, publish_clock=use_sim_time),
-        node("probe_node", "probe.yaml"),
-        node("virtual_device", "virtual_device.yaml", IfCondition(EqualsSubstitution(operator, "virtual_device")),
-             scene=scene, motion=motion),
-        node("operator_demo", "operator_demo.yaml", IfCondition(EqualsSubstitution(operator, "operator_demo")),
-             scene=scene, motion=motion),
+        # then in order: sim_node; probe_node once sim_node is ready (its kernels compiled, its scene
+        # loaded); the operator once probe_node is ready — and the operator itself moves only once
+        # its loop is closed (deform_sim_ros/ros/loop_gate.py)
+        sim,
+        after_ready(sim, [probe]),
+        after_ready(probe, operators),
     ])
