@@ -411,7 +411,7 @@ def bench_transport(b: Bench, env, log_dir, seconds, scene, record=True):
     motions = [Motion(kind=k, center=tuple(bd.center), radius=bd.radius, probe_radius=sc.contact.probe_radius,
                       depth=0.005, period=1.0, stroke_angle=0.3) for k in ("press", "stroke")]
     procs = [_start("sim_node", {"scene": scene, "mesh_rate_hz": 30.0}, env, log_dir),
-             _start("probe_node", {"max_force_n": 50.0}, env, log_dir)]   # the model, not the device limit
+             _start("probe_node", {"max_force_n": 20.0}, env, log_dir)]   # the ceiling: the model, not a device limit
     from deform_sim_ros.nodes.probe_node import avoid_shared_memory_stalls
     echo_env = dict(env)
     avoid_shared_memory_stalls(echo_env)                    # the echo's transport is probe_node's

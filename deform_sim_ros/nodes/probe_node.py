@@ -200,6 +200,11 @@ class ProbeNode(Node):
                   "reacquired": 0}
         self._peak_feedback = 0.0
         self._pose_enc = cdr.pose_stamped_encoder(p.world_frame)
+        lm = cdr.Float64ArrayEncoder(",".join(LOCAL_MODEL_FIELDS), len(LOCAL_MODEL_FIELDS))
+        self._lm_prefix = lm._prefix            # how sim_node encodes it: its bytes before the data
+        self._lm_n = len(self._lm_prefix)
+        self._lm_struct = lm._struct
+        self._lm_len = self._lm_n + lm._struct.size
         self._fb_enc = cdr.wrench_stamped_encoder(p.device_frame)
 
         # relative names: `-r __ns:=/robot1` moves them; /diagnostics stays global
@@ -287,7 +292,7 @@ class ProbeNode(Node):
             return
         with self._lock:
             self._last_pose_rx = now
-            world = self.map.update(pos, v[3:7])
+            world = self.map.update_xyz(pos, v[3:7])
             if world is None:                   # clutch disengaged: the probe holds
                 return
             self.n["clamped"] += self.map.clamped
@@ -312,7 +317,7 @@ class ProbeNode(Node):
                 if self._stale_now(now):
                     f = self.shaper.zero(now)
                 else:
-                    fw = self.model.render(now, pw)
+                    fw = self.model.render_xyz(now, pw)
                     f = self._shape(fw, now, h)
                     self.n["rendered"] += 1
                 self._send_feedback((sec, nsec), f, now)
@@ -324,7 +329,7 @@ class ProbeNode(Node):
         ends once the re-acquisition is over, its minimum time has passed and the output is on
         target (so that the normal rate limit never takes over from a lagging output)."""
         soft = self._soft
-        f = self.shaper.shape(self.map.force_to_device(fw), now, dt,
+        f = self.shaper.shape(self.map.force_to_device_xyz(fw), now, dt,
                               self.p.reacquire_force_rate_n_per_s if soft else None)
         if soft and now >= self._soft_until and not self.reacq.active and (
                 self.shaper.lag == 0.0 or now >= self._soft_until + SOFT_START_MAX_EXTRA_S):
@@ -347,7 +352,10 @@ class ProbeNode(Node):
     def _on_local_model(self, buf: bytes):
         now = time.monotonic()
         try:
-            labels, v = cdr.decode_float64_array(buf)
+            if buf.startswith(self._lm_prefix) and len(buf) == self._lm_len:   # sim_node's own layout
+                v = self._lm_struct.unpack_from(buf, self._lm_n)
+            else:
+                _labels, v = cdr.decode_float64_array(buf)
             if len(v) != len(LOCAL_MODEL_FIELDS):
                 raise ValueError(f"{len(v)} values; allowed: {len(LOCAL_MODEL_FIELDS)} "
                                  f"({','.join(LOCAL_MODEL_FIELDS)})")
@@ -378,7 +386,8 @@ class ProbeNode(Node):
         self.n["wrenches"] += 1
         with self._lock:
             self._last_wrench_rx = now
-            if not all(math.isfinite(c) for c in v[0:3]):
+            isf = math.isfinite
+            if not (isf(v[0]) and isf(v[1]) and isf(v[2])):
                 self.n["bad_wrench"] += 1
                 if self._rendering(now):            # the model renders a held zero until the next one
                     self.model.update(now, False, (0.0, 0.0, 0.0), 0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))

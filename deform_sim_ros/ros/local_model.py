@@ -68,72 +68,78 @@ class LocalContactModel:
         self.v_max = float(v_max)
         self.t = -math.inf
         self.active = False
-        self.f0 = np.zeros(3)
-        self.x0 = np.zeros(3)
-        self.n = np.zeros(3)
         self.depth = 0.0
         self.stiffness = 0.0        # K, N/m^p: kept across updates out of contact
         self.updates = 0
+        self._f0 = self._x0 = self._n = (0.0, 0.0, 0.0)     # F₀, x₀, n as plain floats
+
+    f0 = property(lambda self: np.array(self._f0), doc="F₀ (3,) N, world")
+    x0 = property(lambda self: np.array(self._x0), doc="x₀ (3,) m, world: the tool centre the update is for")
+    n = property(lambda self: np.array(self._n), doc="the contact normal (3,), zero without a plane")
 
     def update(self, t: float, active: bool, normal, depth: float, force, device,
                v_max: float | None = None) -> None:
         """The simulation's result at time ``t`` (s): contact flag, normal (3,), signed depth δ₀
         (m), force (3,) N, for the tool centre ``device`` (3,) m; ``v_max`` the proxy's speed
-        limit (m/s) if it changed. Plain floats: it runs at every physics tick (~3 µs)."""
+        limit (m/s) if it changed. Plain floats: it runs at every physics tick (~2 µs)."""
         fx, fy, fz = float(force[0]), float(force[1]), float(force[2])
         x0 = (float(device[0]), float(device[1]), float(device[2]))
         nx, ny, nz = float(normal[0]), float(normal[1]), float(normal[2])
         depth, t = float(depth), float(t)
-        if not all(math.isfinite(c) for c in (fx, fy, fz, *x0, nx, ny, nz, depth, t)):
+        if not math.isfinite(fx + fy + fz + x0[0] + x0[1] + x0[2] + nx + ny + nz + depth + t) and not all(
+                math.isfinite(c) for c in (fx, fy, fz, *x0, nx, ny, nz, depth, t)):
             self.t = t if math.isfinite(t) else -math.inf
-            self.active, self.f0, self.n = False, np.zeros(3), np.zeros(3)
+            self.active = False
+            self._f0 = self._n = (0.0, 0.0, 0.0)
             return                                      # renders zero (f0 = 0, no plane)
         self.t = t
         self.active = bool(active)
-        self.f0 = np.array((fx, fy, fz))
-        self.x0 = np.array(x0)
-        nn = math.sqrt(nx * nx + ny * ny + nz * nz)
-        self.n = np.array((nx / nn, ny / nn, nz / nn)) if nn > 0 else np.zeros(3)
         self.depth = min(depth, self.depth_max)
-        if self.active and self.depth == 0.0:
-            self.n = np.zeros(3)                        # in contact without a depth (a cloth): hold F₀
+        nn = math.sqrt(nx * nx + ny * ny + nz * nz)
+        if nn > 0 and not (self.active and self.depth == 0.0):
+            nx, ny, nz = nx / nn, ny / nn, nz / nn
+        else:                                           # no plane; in contact without a depth (a cloth): hold F₀
+            nx = ny = nz = 0.0
         if v_max is not None and v_max > 0:
             self.v_max = float(v_max)
-        n = self.n
-        fn = fx * n[0] + fy * n[1] + fz * n[2]
+        self._f0, self._x0, self._n = (fx, fy, fz), x0, (nx, ny, nz)
+        fn = fx * nx + fy * ny + fz * nz
         if self.active and self.depth >= self.depth_floor and fn > 0:
             self.stiffness = float(fn / self.depth ** self.exponent)
         self.updates += 1
 
     def render(self, t: float, x) -> np.ndarray:
-        """The force (3,) N for a tool centre ``x`` (m) at time ``t`` (s). Plain floats: it runs
-        at every device pose (~3 µs)."""
+        """The force (3,) N for a tool centre ``x`` (m) at time ``t`` (s)."""
+        return np.array(self.render_xyz(t, x))
+
+    def render_xyz(self, t: float, x) -> tuple[float, float, float]:
+        """:meth:`render` as a tuple of plain floats: it runs at every device pose (~2 µs)."""
         age = t - self.t
-        f0 = self.f0
-        if age > self.stale_s or not (math.isfinite(f0[0]) and math.isfinite(f0[1]) and math.isfinite(f0[2])):
-            return np.zeros(3)
-        nx, ny, nz = float(self.n[0]), float(self.n[1]), float(self.n[2])
+        f0x, f0y, f0z = self._f0
+        if age > self.stale_s or not math.isfinite(f0x + f0y + f0z):
+            return (0.0, 0.0, 0.0)
+        nx, ny, nz = self._n
         if nx * nx + ny * ny + nz * nz == 0.0:          # no plane: zero-order hold
-            return self._limit(float(f0[0]), float(f0[1]), float(f0[2]))
-        x0 = self.x0
+            return self._limit(f0x, f0y, f0z)
+        x0 = self._x0
         dd = (x0[0] - x[0]) * nx + (x0[1] - x[1]) * ny + (x0[2] - x[2]) * nz
         dd = min(dd, self.v_max * (max(age, 0.0) + LEAD_S))
         d = min(self.depth + dd, self.depth_max)
         if d <= 0.0:
-            return np.zeros(3)
+            return (0.0, 0.0, 0.0)
         p = self.exponent
         dfn = self.stiffness * (d ** p - max(self.depth, 0.0) ** p)
         bound = self.k_max * abs(d - self.depth)
         dfn = min(max(dfn, -bound), bound)
-        fx, fy, fz = float(f0[0]) + dfn * nx, float(f0[1]) + dfn * ny, float(f0[2]) + dfn * nz
+        fx, fy, fz = f0x + dfn * nx, f0y + dfn * ny, f0z + dfn * nz
         fn = fx * nx + fy * ny + fz * nz
         if fn < 0.0:
             fx, fy, fz = fx - fn * nx, fy - fn * ny, fz - fn * nz
         return self._limit(fx, fy, fz)
 
-    def _limit(self, fx: float, fy: float, fz: float) -> np.ndarray:
+    def _limit(self, fx: float, fy: float, fz: float) -> tuple[float, float, float]:
         mag = math.sqrt(fx * fx + fy * fy + fz * fz)
         if mag > self.f_max:
             s = self.f_max / mag
             fx, fy, fz = fx * s, fy * s, fz * s
-        return np.array((fx, fy, fz))
+        return (fx, fy, fz)

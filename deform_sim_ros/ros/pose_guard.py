@@ -123,13 +123,17 @@ class PoseGuard:
         self.new_cause = False
         silent = recv_s - self._t_any > self.gap      # no pose at all (valid or not) for gap_s
         self._t_any = recv_s
-        if not all(math.isfinite(v) for v in tuple(position) + tuple(orientation)):
+        px, py, pz = float(position[0]), float(position[1]), float(position[2])
+        qx, qy, qz, qw = float(orientation[0]), float(orientation[1]), float(orientation[2]), float(orientation[3])
+        isf = math.isfinite
+        if not (isf(px) and isf(py) and isf(pz) and isf(qx) and isf(qy) and isf(qz) and isf(qw)):
             return self._reject(NONFINITE, NONFINITE)
-        if not unit_quaternion_ok(orientation):
+        n = math.hypot(qx, qy, qz, qw)                  # overflow-free (1e300 components)
+        if not (isf(n) and abs(n - 1.0) <= QUAT_NORM_TOL):
             return self._reject(QUATERNION, QUATERNION)
         if self.frame_id and frame_id not in ("", self.frame_id):
             return self._reject(FRAME, (FRAME, frame_id))
-        p = (float(position[0]), float(position[1]), float(position[2]))
+        p = (px, py, pz)
         if self._out is None:
             return self._take(p, recv_s, FIRST)
         if silent:

@@ -88,6 +88,17 @@ class TeleopMap:
         self.q_r = quat_normalized(rotation_xyzw)
         self.R = quat_to_matrix(self.q_r)
         self.box_min, self.box_max = box_min, box_max
+        self._floats()
+
+    def _floats(self) -> None:
+        """The mapping as plain floats for :meth:`update_xyz` (numpy on 3-vectors costs ~1 µs a
+        call: the pose path of probe_node is latency, issue 16)."""
+        self._sR = tuple(float(self.scale * c) for c in self.R.ravel())
+        self._o = tuple(float(c) for c in self.offset)
+        self._qr = tuple(float(c) for c in self.q_r)
+        self._lo = tuple(float(c) for c in self.box_min)
+        self._hi = tuple(float(c) for c in self.box_max)
+        self._Rt = tuple(float(c) for c in self.R.T.ravel())
 
     def map_position(self, p_device: npt.ArrayLike) -> np.ndarray:
         """Equation (1) without the clutch: world position of a device position, m."""
@@ -108,6 +119,40 @@ class TeleopMap:
         self._last_world = pose
         return pose
 
+    def update_xyz(self, p_device, q_device=IDENTITY_XYZW):
+        """:meth:`update` on plain floats: ((x, y, z), (qx, qy, qz, qw)) tuples, or None while the
+        clutch is disengaged. Same equation (1), same clamp, same clutch state."""
+        px, py, pz = float(p_device[0]), float(p_device[1]), float(p_device[2])
+        self._last_device = (px, py, pz)
+        if not self.engaged:
+            return None
+        r = self._sR
+        o, lo, hi = self._o, self._lo, self._hi
+        x = o[0] + r[0] * px + r[1] * py + r[2] * pz
+        y = o[1] + r[3] * px + r[4] * py + r[5] * pz
+        z = o[2] + r[6] * px + r[7] * py + r[8] * pz
+        cx, cy, cz = min(max(x, lo[0]), hi[0]), min(max(y, lo[1]), hi[1]), min(max(z, lo[2]), hi[2])
+        self.clamped = cx != x or cy != y or cz != z
+        bx, by, bz, bw = float(q_device[0]), float(q_device[1]), float(q_device[2]), float(q_device[3])
+        n = math.sqrt(bx * bx + by * by + bz * bz + bw * bw)
+        if n < 1e-12:
+            bx, by, bz, bw = IDENTITY_XYZW
+        else:
+            bx, by, bz, bw = bx / n, by / n, bz / n, bw / n
+        ax, ay, az, aw = self._qr
+        q = (aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
+             aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz)
+        pose = ((cx, cy, cz), q)
+        self._last_world = pose
+        return pose
+
+    def force_to_device_xyz(self, f_world) -> tuple[float, float, float]:
+        """:meth:`force_to_device` on plain floats."""
+        t = self._Rt
+        fx, fy, fz = float(f_world[0]), float(f_world[1]), float(f_world[2])
+        return (t[0] * fx + t[1] * fy + t[2] * fz, t[3] * fx + t[4] * fy + t[5] * fz,
+                t[6] * fx + t[7] * fy + t[8] * fz)
+
     def set_engaged(self, engaged: bool) -> None:
         """Engage (True) or disengage (False) the clutch; re-engaging keeps the probe where it is."""
         if engaged == self.engaged:
@@ -115,7 +160,9 @@ class TeleopMap:
         if not engaged:
             self._held = self._last_world
         elif self._held is not None and self._last_device is not None:
-            self.offset = self._held[0] - self.scale * (self.R @ self._last_device)
+            self.offset = (np.asarray(self._held[0], dtype=np.float64)
+                           - self.scale * (self.R @ np.asarray(self._last_device, dtype=np.float64)))
+            self._floats()
         self.engaged = engaged
 
     @property
