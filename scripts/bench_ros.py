@@ -129,8 +129,8 @@ class Bench:
         self.op_pub = self.node.create_publisher(PoseStamped, "/operator/pose", qos.HAPTIC_PUB)
         self.wrench_sub = self.node.create_subscription(WrenchStamped, "/probe/wrench", self._on_wrench,
                                                         QoSProfile(depth=100), raw=True)
-        self.node.create_subscription(WrenchStamped, "/operator/force_feedback", self._on_fb,
-                                      QoSProfile(depth=100), raw=True)
+        self.fb_sub_args = (WrenchStamped, "/operator/force_feedback", self._on_fb, QoSProfile(depth=100))
+        self.fb_sub = self.node.create_subscription(*self.fb_sub_args, raw=True)       # table B's
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, QoSProfile(depth=50))
         self.ex = make_executor("events")
         self.ex.add_node(self.node)
@@ -421,6 +421,10 @@ def bench_transport(b: Bench, env, log_dir, seconds, scene, record=True):
     if record:
         procs.append(_start("recorder", {"output": str(log_dir / f"bag_{Path(str(scene)).stem}_{time.time_ns()}")},
                             env, log_dir))
+    # the feedback and the echo each reach one reader in this process, the tap's: table B's own
+    # feedback subscription would be a second reader of the feedback only, whose callback can run
+    # before the tap's (issue 16: a measurement asymmetry, not probe_node's latency)
+    b.node.destroy_subscription(b.fb_sub)
     tap = TransportTap(b)
     enc = cdr.pose_stamped_encoder("device")
     phase = {"motion": motions[0], "t0": 0.0}
@@ -499,6 +503,7 @@ def bench_transport(b: Bench, env, log_dir, seconds, scene, record=True):
                 "cpu_sim": cpu[procs[0].pid], "cpu_probe": cpu[procs[1].pid], "cpu_echo": cpu[echo.pid]}
     finally:
         tap.close()
+        b.fb_sub = b.node.create_subscription(*b.fb_sub_args, raw=True)
         for p in reversed(procs):
             _stop(p)
 
