@@ -155,6 +155,16 @@ def test_operator_demo_does_not_move_before_the_loop_closes_and_fails_after_star
     assert len(poses) == 0 and "script done" not in text                  # nothing moved
 
 
+@pytest.mark.timeout(180)
+def test_a_device_waiting_for_the_loop_stops_cleanly_on_sigint(launch):
+    import signal
+
+    p = launch("virtual_device", params={"scene": "sphere"})
+    p.wait_for_log("waiting for the loop to close", 120)
+    assert p.stop(signal.SIGINT, timeout=20) == 0, p.text()
+    assert "ready:" not in p.text()                                          # it never moved
+
+
 def test_start_timeout_s_is_validated_like_the_others():
     pytest.importorskip("rclpy")
     from deform_sim_ros.nodes import operator_demo, virtual_device

@@ -38,9 +38,11 @@ READY_TIMEOUT_S = 90.0
 EXECUTABLES = {
     "sim_node": (["--params-file", str(CONFIG / "sim_node.yaml"), "-p", "scene:=sphere_fem"], "ready:"),
     "probe_node": (["--params-file", str(CONFIG / "probe.yaml")], "ready:"),
-    "operator_demo": (["--params-file", str(CONFIG / "operator_demo.yaml"), "-p", "scene:=sphere_fem"], "ready:"),
-    "virtual_device": (["--params-file", str(CONFIG / "virtual_device.yaml"), "-p", "scene:=sphere_fem"],
-                       "ready:"),
+    # alone, with no simulation: start_timeout_s 0 lets them move (their loop gate is test_nodes_params.py's)
+    "operator_demo": (["--params-file", str(CONFIG / "operator_demo.yaml"), "-p", "scene:=sphere_fem",
+                       "-p", "start_timeout_s:=0.0"], "ready:"),
+    "virtual_device": (["--params-file", str(CONFIG / "virtual_device.yaml"), "-p", "scene:=sphere_fem",
+                        "-p", "start_timeout_s:=0.0"], "ready:"),
     "channel": (["-p", "inputs:=['operator/pose','probe/wrench']",
                  "-p", "outputs:=['remote/operator/pose','remote/probe/wrench']",
                  "-p", "types:=['geometry_msgs/msg/PoseStamped','geometry_msgs/msg/WrenchStamped']",
