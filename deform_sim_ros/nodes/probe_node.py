@@ -14,9 +14,24 @@ freely), data=false re-engages without a jump (deform_sim_ros.ros.teleop).
 Pose path: each accepted operator pose is mapped (scale, rotation, offset, workspace box) and
 published at once, keeping the operator's header stamp. Rejected (deform_sim_ros.ros.pose_guard):
 NaN/Inf components, a non-unit quaternion, a frame_id other than ``device_frame`` (or empty),
-and jumps faster than ``max_speed_mps`` by receive time; a lasting offset is re-acquired by moving
-the probe towards the device at ``reacquire_speed_mps``. Logged at most once a second per cause
-(deform_sim_ros.ros.quiet_log), every one counted in /diagnostics, never passed on.
+and jumps faster than ``max_speed_mps`` by receive time (a jump that lasts ``reacquire_hold_s``
+is re-acquired). Logged at most once per cause every 5 s (with the count since the last line),
+counted in /diagnostics, never passed on.
+
+Re-acquisition (deform_sim_ros.ros.reacquire): the first pose, the first after a gap longer than
+``stale_timeout_s`` (a restarted or newly connected device), a sustained jump and the first pose
+after a live mapping change (scale, offset, rotation, workspace) are never followed in a step:
+the probe starts where it is — its last published centre, or for a restarted probe_node the
+simulation's probe (the centre of the last probe/local_model) — and closes its offset from the
+device along the critically damped path of the simulation's proxy (time constant
+``reacquire_time_s``, offset speed ≤ ``reacquire_speed_mps``), the device's own motion passed
+through at once. Only a first pose with nothing known of the simulation's probe is taken as is
+(the simulation's proxy then presses in along the same path).
+
+The loop closes in order: before a first probe/wrench or probe/local_model arrives nothing is
+published on operator/force_feedback (a device that never got a command renders none), so an
+operator's first feedback says that the simulation is there (virtual_device and operator_demo
+wait for it before they move).
 
 Real drivers (deform_sim_ros.ros.device_io, docs/devices.md): ``device_profile`` geomagic_touch
 takes the driver's ``pose`` (PoseStamped) instead of ``operator/pose`` and also sends the feedback
@@ -64,12 +79,29 @@ from ..ros import params as P
 from ..ros.executor import EXECUTORS, main_exit
 from ..ros.feedback import ForceShaper
 from ..ros.local_model import LOCAL_MODEL_FIELDS, LocalContactModel
-from ..ros.pose_guard import PoseGuard
+from ..ros.pose_guard import JUMP, PoseGuard
 from ..ros.quiet_log import QuietLog
+from ..ros.reacquire import Reacquisition, device_step
 from ..ros.rate import RateLoop
 from ..ros.teleop import TeleopMap, quat_from_rpy
 
 GIL_SWITCH_INTERVAL_S = 5e-4  # as sim_node: a thread waiting for the GIL gets it within ~0.5 ms (default 5 ms)
+
+# Bounds a device can trust (issue 16, goal 5). The output is sat(force_scale · Rᵀ f) with
+# |sat(f)| ≤ max_force_n, so no force_scale can put more than max_force_n on the device, and
+# max_force_n itself stops at MAX_FORCE_CEILING_N. No positive value may silently zero the output:
+# each floor is the least value that still renders a force a hand can feel.
+MAX_FORCE_CEILING_N = 20.0       # hard ceiling of max_force_n: a large desktop device's peak (Force
+                                 # Dimension omega.x: 12 N, sigma.7: 20 N); above that it is a robot arm
+MIN_FORCE_N = 0.01               # below 10 mN no desktop device renders a force (a Touch's own Coulomb
+                                 # friction is ~0.04 N): a smaller max_force_n would silently zero it
+MIN_FORCE_SCALE = 0.01           # a scale below 1 % renders a 5 N contact as < 50 mN: no feedback
+MIN_FORCE_RATE_N_PER_S = 1.0     # slower, and a 3.3 N contact takes longer than 3 s to be felt
+MIN_STALE_TIMEOUT_S = 0.01       # shorter than ten 1 kHz periods: ordinary jitter would zero the feedback
+MAX_STALE_TIMEOUT_S = 0.5        # longer, and a silent operator is pushed by a force half a second old
+SOFT_START_TAUS = 10.0           # the soft start lasts ≥ 10 reacquire_time_s: the critically damped rest
+                                 # (1 + 10)·e^{−10} = 5·10⁻⁴ of the offset (simulation's proxy, same τ)
+SOFT_START_MAX_EXTRA_S = 1.0     # and ends ≤ 1 s later even off target (a contact whose own force steps)
 
 SPEC = [
     P.Param("scale", 1.0, "world metres per device metre", "", low=0.0, high=100.0, low_open=True),
@@ -83,19 +115,27 @@ SPEC = [
             low=-100, high=100),
     P.Param("workspace_max", [1.0, 1.0, 1.5], "upper corner of the world workspace box", "m", length=3,
             low=-100, high=100),
-    P.Param("force_scale", 1.0, "device newtons per world newton", "", low=0.0, high=100.0),
-    P.Param("max_force_n", 3.3, "saturation of |force feedback| (Geomagic Touch peak: 3.3 N)", "N",
-            low=0.0, high=100.0, low_open=True),
+    P.Param("force_scale", 1.0, "device newtons per world newton (the output is saturated at max_force_n "
+            "after scaling: no scale exceeds it)", "", low=MIN_FORCE_SCALE, high=100.0),
+    P.Param("max_force_n", 3.3, "saturation of |force feedback|: the device's limit (Geomagic Touch peak: "
+            f"3.3 N; hard ceiling {MAX_FORCE_CEILING_N:g} N, floor {MIN_FORCE_N:g} N)", "N",
+            low=MIN_FORCE_N, high=MAX_FORCE_CEILING_N),
     P.Param("max_force_rate_n_per_s", 500.0, "limit of |d(force feedback)/dt|", "N/s",
-            low=0.0, high=1.0e6, low_open=True),
+            low=MIN_FORCE_RATE_N_PER_S, high=1.0e6),
     P.Param("stale_timeout_s", 0.1, "no operator pose (or wrench) for this long: zero feedback, probe holds",
-            "s", low=0.0, high=10.0, low_open=True),
+            "s", low=MIN_STALE_TIMEOUT_S, high=MAX_STALE_TIMEOUT_S),
     P.Param("max_speed_mps", 2.0, "device poses implying a faster motion (by receive time) are rejected", "m/s",
             low=0.0, high=100.0, low_open=True),
     P.Param("reacquire_hold_s", 0.1, "a device offset from the probe lasting this long is re-acquired", "s",
             low=0.0, high=10.0),
-    P.Param("reacquire_speed_mps", 0.1, "speed at which the probe moves towards an offset device", "m/s",
-            low=0.0, high=100.0, low_open=True),
+    P.Param("reacquire_speed_mps", 0.1, "largest speed at which a re-acquiring probe closes its offset from "
+            "the device (world)", "m/s", low=0.001, high=2.0),
+    P.Param("reacquire_time_s", 0.05, "time constant 1/ω of the critically damped re-acquisition (first pose, "
+            "after a gap, a jump or a mapping change; as the scene's contact.reacquire_time)", "s",
+            low=0.005, high=2.0),
+    P.Param("reacquire_force_rate_n_per_s", 100.0, "soft start: limit of |d(force feedback)/dt| per device tick "
+            "while re-acquiring (and for 10 reacquire_time_s after a first pose, while the simulation's proxy "
+            "presses in), until the feedback is on target", "N/s", low=MIN_FORCE_RATE_N_PER_S, high=1.0e6),
     P.Param("world_frame", "world", "frame_id of probe/pose",
             read_only="the frames of a running session's messages do not change"),
     P.Param("device_frame", "device", "frame_id of operator/force_feedback",
@@ -146,7 +186,15 @@ class ProbeNode(Node):
         self.executor_kind = p.executor
         self.log = QuietLog(self.get_logger())      # ≤ 1 line per cause per second; counts in /diagnostics
         self.map = TeleopMap(p.scale, p.offset, rotation_of(p), p.workspace_min, p.workspace_max)
-        self.guard = PoseGuard(p.max_speed_mps, p.device_frame, p.reacquire_speed_mps, p.reacquire_hold_s)
+        self.guard = PoseGuard(p.max_speed_mps, p.device_frame, reacquire_hold_s=p.reacquire_hold_s,
+                               gap_s=p.stale_timeout_s)
+        self.reacq = Reacquisition(p.reacquire_time_s, p.reacquire_speed_mps)
+        self._p_out: tuple[float, float, float] | None = None     # the last published probe centre, world
+        self._reacquire_from: tuple[float, float, float] | None = None   # set by a mapping change
+        self._soft = False              # soft start of the force (reacquire_force_rate_n_per_s) on
+        self._soft_until = 0.0
+        self._pose_ts = self._pose_t = 0.0      # stamp and receive time of the previous pose
+        self._stamp_base: int | None = None
         self.shaper = ForceShaper(p.force_scale, p.max_force_n, p.max_force_rate_n_per_s)
         self._lock = threading.Lock()
         self._last_pose_rx: float | None = None
@@ -157,9 +205,15 @@ class ProbeNode(Node):
         self._last_feedback_tx = 0.0
         self._stale = True
         self.n = {"poses": 0, "published": 0, "clamped": 0, "wrenches": 0, "feedback": 0,
-                  "stale_events": 0, "bad_wrench": 0, "models": 0, "bad_model": 0, "rendered": 0}
+                  "stale_events": 0, "bad_wrench": 0, "models": 0, "bad_model": 0, "rendered": 0,
+                  "reacquired": 0}
         self._peak_feedback = 0.0
         self._pose_enc = cdr.pose_stamped_encoder(p.world_frame)
+        lm = cdr.Float64ArrayEncoder(",".join(LOCAL_MODEL_FIELDS), len(LOCAL_MODEL_FIELDS))
+        self._lm_prefix = lm._prefix            # how sim_node encodes it: its bytes before the data
+        self._lm_n = len(self._lm_prefix)
+        self._lm_struct = lm._struct
+        self._lm_len = self._lm_n + lm._struct.size
         self._fb_enc = cdr.wrench_stamped_encoder(p.device_frame)
 
         # relative names: `-r __ns:=/robot1` moves them; /diagnostics stays global
@@ -189,6 +243,7 @@ class ProbeNode(Node):
         with self._lock:
             if changed.keys() & set(MAPPING):
                 self.map.set_mapping(p.scale, p.offset, rotation_of(p), p.workspace_min, p.workspace_max)
+                self._reacquire_from = self._p_out   # the next pose re-acquires from where the probe is
             if changed.keys() & set(SHAPING):
                 self.shaper.set_limits(p.force_scale, p.max_force_n, p.max_force_rate_n_per_s)
             if changed.keys() & {"local_model_exponent", "local_model_max_stiffness", "stale_timeout_s"}:
@@ -197,10 +252,12 @@ class ProbeNode(Node):
                 self.model.stale_s = p.stale_timeout_s
             if "max_speed_mps" in changed:
                 self.guard.max_speed = p.max_speed_mps
-            if "reacquire_speed_mps" in changed:
-                self.guard.reacquire_speed = p.reacquire_speed_mps
+            if changed.keys() & {"reacquire_speed_mps", "reacquire_time_s"}:
+                self.reacq.set_limits(p.reacquire_time_s, p.reacquire_speed_mps)
             if "reacquire_hold_s" in changed:
                 self.guard.reacquire_hold = p.reacquire_hold_s
+            if "stale_timeout_s" in changed:
+                self.guard.gap = p.stale_timeout_s
         if "watchdog_rate_hz" in changed:
             self._watchdog.set_rate(p.watchdog_rate_hz)
         if "diagnostics_rate_hz" in changed:
@@ -237,29 +294,68 @@ class ProbeNode(Node):
         with self._lock:
             pos, reason = self.guard.filter(v[0:3], v[3:7], now, fid)
         if pos is None:
-            self.log.warning(f"rejected_{reason}",      # ≤ 1 line a second per reason; /diagnostics counts all
-                             f"{self.device.topics.pose} rejected ({reason}): frame {fid!r}, position {v[0:3]}, "
-                             f"orientation {v[3:7]} (expected frame {self.p.device_frame!r} or '', finite "
-                             f"values, a unit quaternion, at most {self.p.max_speed_mps} m/s)")
+            held = self.guard.should_log(reason, now)   # ≤ 1 line per cause per 5 s; /diagnostics counts all
+            if held is not None:
+                more = f"; {held} more since the last line" if held else ""
+                self.get_logger().warning(
+                    f"{self.device.topics.pose} rejected ({reason}): frame {fid!r}, position {v[0:3]}, "
+                    f"orientation {v[3:7]} (expected frame {self.p.device_frame!r} or '', finite values, a unit "
+                    f"quaternion, at most {self.p.max_speed_mps} m/s){more}; at most one line per cause every 5 s, "
+                    f"all counted in /diagnostics")
             return
         with self._lock:
             self._last_pose_rx = now
-            world = self.map.update(pos, v[3:7])
-        if world is None:                       # clutch disengaged: the probe holds
-            return
-        self.n["clamped"] += self.map.clamped
-        pw, qw = world
-        with self._lock:
+            world = self.map.update_xyz(pos, v[3:7])
+            if world is None:                   # clutch disengaged: the probe holds
+                return
+            self.n["clamped"] += self.map.clamped
+            pd, qw = world
+            start = self._reacquire_from
+            self._reacquire_from = None
+            if start is None and reason is not None:        # first, gap, sustained jump: never a step
+                start = self._p_out if self._p_out is not None else self._sim_probe()
+            ts_ns = sec * 1_000_000_000 + nsec  # the device's clock: smooth per device tick
+            if self._stamp_base is None:
+                self._stamp_base = ts_ns
+            ts = (ts_ns - self._stamp_base) * 1e-9  # s since the first stamp: exact to the ns
+            h = device_step(ts, now, self._pose_ts, self._pose_t)
+            self._pose_ts, self._pose_t = ts, now
+            if reason is not None or start is not None:     # the force comes in softly too
+                self._soft, self._soft_until = True, now + SOFT_START_TAUS * self.p.reacquire_time_s
+            if start is not None:
+                self.reacq.start(start, pd, now, ts)
+            pw = self._p_out = self.reacq.follow(pd, now, ts)
+            self.n["reacquired"] += self.reacq.active
             if self._rendering(now):            # force at transport speed: for this very pose, first
                 if self._stale_now(now):
                     f = self.shaper.zero(now)
                 else:
-                    fw = self.model.render(now, pw)
-                    f = self.shaper.shape(self.map.force_to_device(fw), now)
+                    fw = self.model.render_xyz(now, pw)
+                    f = self._shape(fw, now, h)
                     self.n["rendered"] += 1
                 self._send_feedback((sec, nsec), f, now)
         self.pub_pose.publish(self._pose_enc.encode((sec, nsec), (*pw, *qw)))
         self.n["published"] += 1
+
+    def _shape(self, fw, now: float, dt: float | None = None):
+        """sat(k·Rᵀ·f_w), rate-limited; during a soft start at reacquire_force_rate_n_per_s, which
+        ends once the re-acquisition is over, its minimum time has passed and the output is on
+        target (so that the normal rate limit never takes over from a lagging output)."""
+        soft = self._soft
+        f = self.shaper.shape(self.map.force_to_device_xyz(fw), now, dt,
+                              self.p.reacquire_force_rate_n_per_s if soft else None)
+        if soft and now >= self._soft_until and not self.reacq.active and (
+                self.shaper.lag == 0.0 or now >= self._soft_until + SOFT_START_MAX_EXTRA_S):
+            self._soft = False          # on target, or a contact whose own force keeps stepping
+        return f
+
+    def _sim_probe(self):
+        """Where the simulation's probe is (the centre of its last local model), if known: a
+        restarted probe_node re-acquires from there; None before any local model."""
+        if self.n["models"] == 0:
+            return None
+        x0 = self.model.x0
+        return (float(x0[0]), float(x0[1]), float(x0[2]))
 
     def _rendering(self, now: float) -> bool:
         """Feedback comes from the local model: asked for, and a local model is arriving."""
@@ -269,7 +365,10 @@ class ProbeNode(Node):
     def _on_local_model(self, buf: bytes):
         now = time.monotonic()
         try:
-            labels, v = cdr.decode_float64_array(buf)
+            if buf.startswith(self._lm_prefix) and len(buf) == self._lm_len:   # sim_node's own layout
+                v = self._lm_struct.unpack_from(buf, self._lm_n)
+            else:
+                _labels, v = cdr.decode_float64_array(buf)
             if len(v) != len(LOCAL_MODEL_FIELDS):
                 raise ValueError(f"{len(v)} values; allowed: {len(LOCAL_MODEL_FIELDS)} "
                                  f"({','.join(LOCAL_MODEL_FIELDS)})")
@@ -300,7 +399,8 @@ class ProbeNode(Node):
         self.n["wrenches"] += 1
         with self._lock:
             self._last_wrench_rx = now
-            if not all(math.isfinite(c) for c in v[0:3]):
+            isf = math.isfinite
+            if not (isf(v[0]) and isf(v[1]) and isf(v[2])):
                 self.n["bad_wrench"] += 1
                 if self._rendering(now):            # the model renders a held zero until the next one
                     self.model.update(now, False, (0.0, 0.0, 0.0), 0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
@@ -310,7 +410,7 @@ class ProbeNode(Node):
             elif self._stale_now(now):
                 f = self.shaper.zero(now)
             else:
-                f = self.shaper.shape(self.map.force_to_device(v[0:3]), now)
+                f = self._shape(v[0:3], now)
             self._send_feedback((sec, nsec), f, now)
 
     def _send_feedback(self, stamp, f, now):
@@ -336,8 +436,11 @@ class ProbeNode(Node):
                 self.n["stale_events"] += 1
                 self.log.warning("stale", f"{self._stale_reason(now)}: force feedback zero, probe holds")
             self._stale = stale
-            # while stale, keep the device commanded to zero even if no wrench arrives
-            if stale and now - self._last_feedback_tx >= 1.0 / self.p.watchdog_rate_hz:
+            # while stale, keep the device commanded to zero even if no wrench arrives — once the
+            # simulation has been heard from: before that the loop is not closed and nothing is sent,
+            # so that an operator's first feedback means the simulation is there (issue 16)
+            if (stale and now - self._last_feedback_tx >= 1.0 / self.p.watchdog_rate_hz
+                    and (self._last_wrench_rx is not None or self._last_model_rx is not None)):
                 f = self.shaper.zero(now)
                 t_ns = self.get_clock().now().nanoseconds
                 self._send_feedback(cdr.split_stamp(t_ns), f, now)
@@ -390,7 +493,7 @@ class ProbeNode(Node):
             "poses_received": self.n["poses"], "poses_published": self.n["published"],
             "rejected_nonfinite": rej["nonfinite"], "rejected_jump": rej["jump"],
             "rejected_quaternion": rej["quaternion"], "rejected_frame": rej["frame"],
-            "reacquired_poses": self.guard.reacquired, "reacquiring": self.guard.reacquiring,
+            "reacquired_poses": self.n["reacquired"], "reacquisitions": self.reacq.started, "reacquiring": self.reacq.active or self.guard.reacquiring,
             "clamped_to_workspace": self.n["clamped"], "wrenches_received": self.n["wrenches"],
             "feedback_published": self.n["feedback"], "feedback_saturated": self.shaper.saturated,
             "feedback_rate_limited": self.shaper.rate_limited, "nonfinite_wrenches": self.n["bad_wrench"],
