@@ -141,6 +141,11 @@ def _namespace(topics, namespace):
     return found[0]
 
 
+def _series(reader, topic, count):
+    """[(stamp ns, values)] of a stamped topic, in file order (for tests and tools)."""
+    return [stamped_doubles(m.data, count, topic) for m in reader.messages(topics=[topic])]
+
+
 def _load_scene_from_doc(doc):
     from pathlib import Path
 

@@ -18,7 +18,7 @@ a lost sample is replaced 1 ms later rather than retransmitted.
   recorder that joins a little late still receives the applied poses it needs to re-simulate.
 - :data:`SCENE`       deformable/scene: reliable, keep_last 1, transient_local (a recorder started at
   any time gets the scene; bag/session.py).
-- :data:`KEYFRAME`    deformable/keyframe: reliable, keep_last 4, volatile (a late recorder's first
+- :data:`KEYFRAME`    deformable/keyframe: reliable, keep_last 10 (10 s: outlives a repair after the 3 s heartbeat; 4 lost 15 of 525 in a 10-minute soak), volatile (a late recorder's first
   keyframe is one published after it matched, so that what follows it is in the bag).
 - :data:`DIAGNOSTICS` /diagnostics: reliable, keep_last 10.
 - :data:`CLOCK`       /clock: reliable, keep_last 1 (rclpy's time source reads it best-effort).
@@ -35,7 +35,7 @@ APPLIED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 SCENE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-KEYFRAME = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=4,
+KEYFRAME = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                       reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 DIAGNOSTICS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                          reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
