@@ -2,10 +2,10 @@ rosbag2_bagfile_information:
   version: 9
   storage_identifier: mcap
   duration:
-    nanoseconds: 8184974387
+    nanoseconds: 23241084001
   starting_time:
-    nanoseconds_since_epoch: 1797437809587697181
-  message_count: 25276
+    nanoseconds_since_epoch: 1797771299741515162
+  message_count: 29090
   topics_with_message_count:
     - topic_metadata:
         name: /diagnostics
@@ -28,7 +28,7 @@ rosbag2_bagfile_information:
               nsec: 854775807
             avoid_ros_namespace_conventions: false
         type_description_hash: RIHS01_5a8a36efb05fb25070fa0fb3810290c0e6cd4862b54a8fb975a1ee8dc55a333e
-      message_count: 15
+      message_count: 39
     - topic_metadata:
         name: /operator/force_feedback
         type: geometry_msgs/msg/WrenchStamped
@@ -50,7 +50,7 @@ rosbag2_bagfile_information:
               nsec: 854775807
             avoid_ros_namespace_conventions: false
         type_description_hash: RIHS01_8dc3deaf06b2ab281f9f9a742a8961c328ca7cec16e3fd6586d3a5c83fa78f77
-      message_count: 7024
+      message_count: 9235
     - topic_metadata:
         name: /probe/pose
         type: geometry_msgs/msg/PoseStamped
@@ -72,29 +72,7 @@ rosbag2_bagfile_information:
               nsec: 854775807
             avoid_ros_namespace_conventions: false
         type_description_hash: RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8
-      message_count: 4390
-    - topic_metadata:
-        name: /deformable/mesh
-        type: visualization_msgs/msg/Marker
-        serialization_format: cdr
-        offered_qos_profiles:
-          - history: unknown
-            depth: 0
-            reliability: reliable
-            durability: volatile
-            deadline:
-              sec: 9223372036
-              nsec: 854775807
-            lifespan:
-              sec: 9223372036
-              nsec: 854775807
-            liveliness: automatic
-            liveliness_lease_duration:
-              sec: 9223372036
-              nsec: 854775807
-            avoid_ros_namespace_conventions: false
-        type_description_hash: RIHS01_45b13ccf791f225962bf74e746f9644518855d783a6f42ba0cc14fde2b4f3ce0
-      message_count: 14
+      message_count: 1933
     - topic_metadata:
         name: /deformable/probe_applied
         type: geometry_msgs/msg/PoseStamped
@@ -116,7 +94,7 @@ rosbag2_bagfile_information:
               nsec: 854775807
             avoid_ros_namespace_conventions: false
         type_description_hash: RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8
-      message_count: 2274
+      message_count: 283
     - topic_metadata:
         name: /probe/wrench
         type: geometry_msgs/msg/WrenchStamped
@@ -138,7 +116,117 @@ rosbag2_bagfile_information:
               nsec: 854775807
             avoid_ros_namespace_conventions: false
         type_description_hash: RIHS01_8dc3deaf06b2ab281f9f9a742a8961c328ca7cec16e3fd6586d3a5c83fa78f77
-      message_count: 7068
+      message_count: 10770
+    - topic_metadata:
+        name: /deformable/keyframe
+        type: std_msgs/msg/Float64MultiArray
+        serialization_format: cdr
+        offered_qos_profiles:
+          - history: unknown
+            depth: 0
+            reliability: reliable
+            durability: volatile
+            deadline:
+              sec: 9223372036
+              nsec: 854775807
+            lifespan:
+              sec: 9223372036
+              nsec: 854775807
+            liveliness: automatic
+            liveliness_lease_duration:
+              sec: 9223372036
+              nsec: 854775807
+            avoid_ros_namespace_conventions: false
+        type_description_hash: RIHS01_1025ddc6b9552d191f89ef1a8d2f60f3d373e28b283d8891ddcc974e8c55397f
+      message_count: 17
+    - topic_metadata:
+        name: /deformable/mesh
+        type: visualization_msgs/msg/Marker
+        serialization_format: cdr
+        offered_qos_profiles:
+          - history: unknown
+            depth: 0
+            reliability: reliable
+            durability: volatile
+            deadline:
+              sec: 9223372036
+              nsec: 854775807
+            lifespan:
+              sec: 9223372036
+              nsec: 854775807
+            liveliness: automatic
+            liveliness_lease_duration:
+              sec: 9223372036
+              nsec: 854775807
+            avoid_ros_namespace_conventions: false
+        type_description_hash: RIHS01_45b13ccf791f225962bf74e746f9644518855d783a6f42ba0cc14fde2b4f3ce0
+      message_count: 32
+    - topic_metadata:
+        name: /deformable/scene
+        type: std_msgs/msg/String
+        serialization_format: cdr
+        offered_qos_profiles:
+          - history: unknown
+            depth: 0
+            reliability: reliable
+            durability: transient_local
+            deadline:
+              sec: 9223372036
+              nsec: 854775807
+            lifespan:
+              sec: 9223372036
+              nsec: 854775807
+            liveliness: automatic
+            liveliness_lease_duration:
+              sec: 9223372036
+              nsec: 854775807
+            avoid_ros_namespace_conventions: false
+        type_description_hash: RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18
+      message_count: 1
+    - topic_metadata:
+        name: /deformable/time_anchor
+        type: std_msgs/msg/Float64MultiArray
+        serialization_format: cdr
+        offered_qos_profiles:
+          - history: unknown
+            depth: 0
+            reliability: reliable
+            durability: transient_local
+            deadline:
+              sec: 9223372036
+              nsec: 854775807
+            lifespan:
+              sec: 9223372036
+              nsec: 854775807
+            liveliness: automatic
+            liveliness_lease_duration:
+              sec: 9223372036
+              nsec: 854775807
+            avoid_ros_namespace_conventions: false
+        type_description_hash: RIHS01_1025ddc6b9552d191f89ef1a8d2f60f3d373e28b283d8891ddcc974e8c55397f
+      message_count: 595
+    - topic_metadata:
+        name: /probe/local_model
+        type: std_msgs/msg/Float64MultiArray
+        serialization_format: cdr
+        offered_qos_profiles:
+          - history: unknown
+            depth: 0
+            reliability: reliable
+            durability: volatile
+            deadline:
+              sec: 9223372036
+              nsec: 854775807
+            lifespan:
+              sec: 9223372036
+              nsec: 854775807
+            liveliness: automatic
+            liveliness_lease_duration:
+              sec: 9223372036
+              nsec: 854775807
+            avoid_ros_namespace_conventions: false
+        type_description_hash: RIHS01_1025ddc6b9552d191f89ef1a8d2f60f3d373e28b283d8891ddcc974e8c55397f
+      message_count: 2520
     - topic_metadata:
         name: /operator/pose
         type: geometry_msgs/msg/PoseStamped
@@ -160,7 +248,7 @@ rosbag2_bagfile_information:
               nsec: 854775807
             avoid_ros_namespace_conventions: false
         type_description_hash: RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8
-      message_count: 4491
+      message_count: 3665
   compression_format: ""
   compression_mode: ""
   relative_file_paths:
@@ -168,11 +256,22 @@ rosbag2_bagfile_information:
   files:
     - path: session_sphere_press_0.mcap
       starting_time:
-        nanoseconds_since_epoch: 1797437809587697181
+        nanoseconds_since_epoch: 1797771299741515162
       duration:
-        nanoseconds: 8184974387
-      message_count: 25276
+        nanoseconds: 23241084001
+      message_count: 29090
   custom_data:
     scene: sphere
-    source: "live nodes: recorder, sim_node, probe_node, operator_demo press"
+    source: demo_session
+    dds_lost./diagnostics: "n/a (several publishers)"
+    dds_lost./operator/force_feedback: 0
+    dds_lost./probe/pose: 0
+    dds_lost./deformable/probe_applied: 0
+    dds_lost./probe/wrench: 0
+    dds_lost./deformable/keyframe: 0
+    dds_lost./deformable/mesh: 1
+    dds_lost./deformable/scene: 0
+    dds_lost./deformable/time_anchor: 0
+    dds_lost./probe/local_model: 0
+    dds_lost./operator/pose: 0
   ros_distro: jazzy
