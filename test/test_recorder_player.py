@@ -204,7 +204,9 @@ def test_records_real_publishers_picks_up_late_topic_and_sigint_finalises(procs,
     md = BagMetadata.read(bag)
     assert {t.name: t.message_count for t in md.topics} == {
         "/probe/pose": 400, "/probe/wrench": 400, "/late/wrench": 50}
-    assert md.custom_data == {"scene": "sphere"}
+    # the user's entries, and the recorder's count of messages lost before it took them (issue 19)
+    assert {k: v for k, v in md.custom_data.items() if not k.startswith("dds_lost.")} == {"scene": "sphere"}
+    assert all(v == "0" for k, v in md.custom_data.items() if k.startswith("dds_lost.")), md.custom_data
     assert _values(bag, "/probe/pose", "pose") == [float(i) for i in range(400)]
     assert _values(bag, "/probe/wrench", "wrench") == [float(i) for i in range(400)]
     assert _values(bag, "/late/wrench", "wrench") == [float(i) for i in range(50)]
@@ -235,7 +237,10 @@ def test_sigterm_finalises_and_best_effort_publisher_is_matched(procs, tmp_path)
 @pytest.mark.timeout(180)
 def test_sigkill_mid_session_keeps_complete_chunks_and_repair_restores(procs, tmp_path):
     bag = tmp_path / "killed"
+    # reorder_window_s 0.5: a message reaches a chunk W after it arrives (the default 3 s would hold
+    # the whole 2 s of this test in memory, which SIGKILL loses by design: docs/bags.md)
     rec = procs.recorder(f"output:={bag}", "topics:=['/probe/wrench']", "chunk_interval_s:=0.2",
+                         "reorder_window_s:=0.5",
                          "discovery_period_s:=0.2")
     procs.wait_for(rec, "recording to")
     pub = procs.script("pub", PUBLISHER, {"topics": {"/probe/wrench": "wrench"}, "count": 3000,
