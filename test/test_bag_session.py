@@ -268,10 +268,10 @@ def test_live_a_late_recorder_in_a_namespace_killed_and_repaired_resims_exactly(
     rec.wait_for_log("matched /robot1/deformable/keyframe", 120)
     rec2.wait_for_log("matched /robot1/deformable/keyframe", 120)
     deadline = time.monotonic() + 120
-    while time.monotonic() < deadline:                       # three keyframes in the cut file
+    while time.monotonic() < deadline:                       # six keyframes (3 s) in the file to be cut
         time.sleep(1.0)
         try:
-            if sum(1 for _ in BagReader(killed).messages(topics=["/robot1/deformable/keyframe"])) >= 3:
+            if sum(1 for _ in BagReader(killed).messages(topics=["/robot1/deformable/keyframe"])) >= 6:
                 break
         except Exception:  # noqa: BLE001 - the first chunk may not be written yet
             pass
