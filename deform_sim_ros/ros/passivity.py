@@ -70,3 +70,19 @@ class PassivityController:
         self.energy = e + alpha * v2 * self.dt
         self.energy_min = min(self.energy_min, self.energy)
         return out
+
+
+CONTROLLERS = ("none", "tdpa")
+
+
+def make_controller(kind: str, dt: float, mass_kg: float = 0.045, damping_n_s_per_m: float = 0.0,
+                    alpha_max: float = 0.0):
+    """The controller named ``kind`` (one of :data:`CONTROLLERS`) for a device of ``mass_kg``
+    (kg) with viscous damping ``damping_n_s_per_m`` sampled every ``dt`` s; ``alpha_max`` 0:
+    mass_kg / dt (the stable limit of the device step)."""
+    a_max = alpha_max or mass_kg / dt
+    if kind == "none":
+        return PassivityController(dt, alpha_max=a_max, enabled=False)
+    if kind == "tdpa":
+        return PassivityController(dt, alpha_max=a_max)
+    raise ValueError(f"controller: got {kind!r}; allowed: one of {', '.join(CONTROLLERS)}")
