@@ -15,9 +15,12 @@ rest surface δ (m, > 0 inside), the hand's target depth δ_t (m) and the observ
 - ``max_step_n``: max |f(n) − f(n−1)| (vector norm, N) over the samples in contact (|f| > 0 or
   δ > 0 at either sample). A desktop device's force resolution is ~0.01 N; 0.1 N per 1 ms
   sample is felt as a tick.
-- ``transparency_rel``: RMS(|f| − F_qs(δ)) / mean |f| over the samples in contact, F_qs the
-  body's quasi-static force against depth (:func:`quasi_static_curve`, computed from the core):
-  what the hand feels against what the body would push back with at rest at that depth.
+- ``transparency_rel``: RMS(|f| − F_qs) / mean |f| over the samples in contact, F_qs the
+  body's quasi-static force at the tool's depth and place (:func:`quasi_static_curve`, computed
+  from the core, pressed at a few polar angles of a sphere and interpolated:
+  :func:`reference_force` — sphere_fem is 19 % softer at 0.5 rad from its top than at the top,
+  so one curve would charge a stroke with the body's own anisotropy): what the hand feels
+  against what the body would push back with at rest there.
 - ``pop_through_s``: the time (s) spent deeper than ``POP_DEPTH`` (2 mm) with
   |f| < ``POP_FRACTION`` (10 %) of F_qs(δ): the tool inside the body without its force.
 - ``energy_min_j``: min E (J), the most energy the port has given back beyond what it took.
@@ -113,11 +116,11 @@ def ripple(t: npt.ArrayLike, fmag: npt.ArrayLike, segments) -> tuple[float, floa
 
 
 def measure(t: npt.ArrayLike, force: npt.ArrayLike, depth: npt.ArrayLike, target_depth: npt.ArrayLike,
-            qs_depth: npt.ArrayLike, qs_force: npt.ArrayLike, energy: npt.ArrayLike | None = None,
-            f_max: float = math.inf) -> Feel:
+            reference: npt.ArrayLike, energy: npt.ArrayLike | None = None, f_max: float = math.inf) -> Feel:
     """The feel of one trace (module docstring). ``force`` (n, 3) N as rendered at the handle
     (saturated at ``f_max`` here, as the motors do); ``depth``, ``target_depth`` (n,) m;
-    ``qs_depth`` / ``qs_force`` the quasi-static curve (increasing depths, m / N)."""
+    ``reference`` (n,) N the quasi-static force F_qs at each sample's tool position
+    (:func:`reference_force`)."""
     t = np.asarray(t, float)
     f = np.asarray(force, float).reshape(len(t), 3)
     depth = np.asarray(depth, float)
@@ -131,8 +134,9 @@ def measure(t: npt.ArrayLike, force: npt.ArrayLike, depth: npt.ArrayLike, target
         f = f * s[:, None]
         fm = fm * s
     dt_ = np.diff(t, prepend=t[0] - (t[1] - t[0] if len(t) > 1 else 1e-3))
-    qs = np.interp(np.maximum(depth, 0.0), np.asarray(qs_depth, float), np.asarray(qs_force, float),
-                   left=0.0)
+    qs = np.asarray(reference, float)
+    if math.isfinite(f_max):
+        qs = np.minimum(qs, f_max)              # the motors cannot render more: neither can the reference
     contact = (fm > 0.0) | (depth > 0.0)
     both = contact[1:] | contact[:-1]
     steps = np.linalg.norm(np.diff(f, axis=0), axis=1)
@@ -158,6 +162,29 @@ def stable(feel: Feel, valid: bool = True) -> bool:
     e_ok = not math.isfinite(feel.energy_min_j) or feel.energy_min_j >= -ENERGY_TOL_J
     r_ok = not math.isfinite(feel.ripple_rel) or feel.ripple_rel <= RIPPLE_MAX
     return bool(e_ok and r_ok and feel.max_step_n <= STEP_MAX_N)
+
+
+def reference_force(depth: npt.ArrayLike, angle: npt.ArrayLike, curves) -> np.ndarray:
+    """F_qs at each sample: the quasi-static curves ``curves`` = [(angle (rad), depths (m),
+    forces (N)), ...] (sorted by angle: :func:`quasi_static_curve` pressed at that polar angle)
+    interpolated linearly in |angle| between them and in depth along each (0 above the surface)."""
+    depth = np.maximum(np.asarray(depth, float), 0.0)
+    a = np.abs(np.asarray(angle, float))
+    angles = np.array([c[0] for c in curves], float)
+    vals = np.stack([np.interp(depth, np.asarray(d, float), np.asarray(f, float), left=0.0) for _, d, f in curves])
+    if len(curves) == 1:
+        return vals[0]
+    a = np.clip(a, angles[0], angles[-1])
+    j = np.clip(np.searchsorted(angles, a) - 1, 0, len(angles) - 2)
+    w = (a - angles[j]) / (angles[j + 1] - angles[j])
+    cols = np.arange(len(depth))
+    return (1 - w) * vals[j, cols] + w * vals[j + 1, cols]
+
+
+def sphere_angle(x: npt.ArrayLike, center) -> np.ndarray:
+    """Polar angle (rad) of ``x`` (n, 3) from +z about ``center``: where on the sphere the tool is."""
+    d = np.asarray(x, float).reshape(-1, 3) - np.asarray(center, float)
+    return np.arctan2(np.linalg.norm(d[:, :2], axis=1), d[:, 2])
 
 
 def sphere_depth(x: npt.ArrayLike, center, radius: float, probe_radius: float) -> np.ndarray:
@@ -205,3 +232,32 @@ def quasi_static_curve(scene, depths: npt.ArrayLike, direction=(0.0, 0.0, -1.0),
         out.append(float(np.mean(acc)) if acc else 0.0)
         prev = delta
     return depths, np.array(out)
+
+
+QS_DEPTHS = tuple(np.arange(0.0, 10.5e-3, 1e-3))     # m: 0–10 mm (the tool's radius: the proxy's δ_max)
+QS_ANGLES = (0.0, 0.25, 0.5)                          # rad from the top: the press and the stroke's arc
+
+
+def sphere_curves(scene, angles=QS_ANGLES, depths=QS_DEPTHS) -> list:
+    """[(angle, depths, forces)] for :func:`reference_force`: :func:`quasi_static_curve` pressed
+    towards the centre at each polar angle (rad from +z, in the x–z plane)."""
+    out = []
+    for a in angles:
+        d, f = quasi_static_curve(scene, depths, direction=(-math.sin(a), 0.0, -math.cos(a)))
+        out.append((float(a), d, f))
+    return out
+
+
+def trace_feel(trace: np.ndarray, columns, center, radius: float, probe_radius: float, curves,
+               f_max: float = math.inf) -> Feel:
+    """:func:`measure` of a virtual_device trace (``TRACE_COLUMNS``) against a sphere's curves."""
+    cols = list(columns)
+    ix = [cols.index(c) for c in ("x", "y", "z")]
+    it = [cols.index(c) for c in ("target_x", "target_y", "target_z")]
+    iff = [cols.index(c) for c in ("f_x", "f_y", "f_z")]
+    x = trace[:, ix]
+    depth = sphere_depth(x, center, radius, probe_radius)
+    ref = reference_force(depth, sphere_angle(x, center), curves)
+    return measure(trace[:, cols.index("t")], trace[:, iff], depth,
+                   sphere_depth(trace[:, it], center, radius, probe_radius), ref,
+                   trace[:, cols.index("energy_j")], f_max=f_max)

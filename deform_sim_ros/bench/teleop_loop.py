@@ -32,7 +32,7 @@ import numpy as np
 from ..core.haptic_device import DeviceParams, HandDevice
 from ..ros.delay_line import DelayLine
 from ..ros.feedback import ForceShaper
-from ..ros.local_model import LocalContactModel
+from ..ros.local_model import LocalContactModel, MediatedContactModel
 from ..ros.passivity import make_controller
 from ..ros.trajectories import Motion
 
@@ -59,6 +59,8 @@ class LoopConfig:
     max_force_rate_n_per_s: float = 500.0
     stale_timeout_s: float = 0.1
     local_model_max_stiffness: float = 1.0e4
+    mediated: bool = True                   # network at the sim: probe_node renders MediatedContactModel
+    mediated_exponent: float = 1.5
 
 
 def _sphere_of(scene):
@@ -89,7 +91,10 @@ def run_loop(cfg: LoopConfig, sim=None) -> dict:
     dev = HandDevice(cfg.device, x=motion.device(0.0))
     ctl = make_controller(cfg.controller, h, mass_kg=cfg.device.mass_kg,
                           damping_n_s_per_m=cfg.device.viscous_n_s_per_m)
-    model = LocalContactModel(k_max=cfg.local_model_max_stiffness, stale_s=cfg.stale_timeout_s)
+    if cfg.network_at == "sim" and cfg.mediated:
+        model = MediatedContactModel(exponent=cfg.mediated_exponent)
+    else:
+        model = LocalContactModel(k_max=cfg.local_model_max_stiffness, stale_s=cfg.stale_timeout_s)
     shaper = ForceShaper(1.0, cfg.max_force_n, cfg.max_force_rate_n_per_s)
     fb, fb_t = np.zeros(3), -math.inf
     probe = None

@@ -137,3 +137,149 @@ class LocalContactModel:
             s = self.f_max / mag
             fx, fy, fz = fx * s, fy * s, fz * s
         return np.array((fx, fy, fz))
+
+
+class MediatedContactModel:
+    """The operator side's own model of the contact, for model-mediated teleoperation (Mitra &
+    Niemeyer 2008, "Model-mediated telemanipulation", IJRR 27(2)): the device renders this model
+    at its own rate, with no delay in the force loop, and the simulation's results, however late,
+    only *update* the model.
+
+    The model is the body's rest surface near the contact as a sphere of tool centres (centre C,
+    radius ρ: a plane when ρ = ∞) and a power-law force along its normal,
+
+        δ(x) = ρ − |x − C|,     n(x) = (x − C)/|x − C|,     F(x) = K δ(x)^p n(x)  (δ > 0), 0 otherwise
+
+    (p = 1.5 by default: a sphere pressed into an elastic body is Hertz's contact, F ∝ δ^{3/2},
+    and sphere_fem's quasi-static curve follows it: K = F/δ^{1.5} is 6.2, 6.1, 6.1 kN/m^1.5 at 1,
+    3, 5 mm, where F/δ grows from 195 to 430 N/m — a linear model fitted at one depth would be
+    wrong at the next), identified from each update (tool centre x₀, normal n₀, signed depth δ₀,
+    force F₀: the ``probe/local_model`` fields of :class:`LocalContactModel`): the point
+    q = x₀ + δ₀ n₀ lies on the surface of tool centres at rest, so C = q − ρ n₀; ρ is estimated
+    from successive updates on that surface, ρ ≈ |q₂ − q₁| / |n₂ − n₁| (exact on a sphere; taken
+    when the normal turned by more than 50 mrad over more than 3 mm, the median of the last 9,
+    bounded to [``rho_min``, ``rho_max``]; a plane until then); K = F₀·n₀/δ₀^p from updates at
+    least ``depth_floor`` deep (before the first, ``prior_stiffness``: the first touch of an
+    unknown body is felt at once with a guessed stiffness, corrected as the contact's updates
+    arrive, instead of a round trip later in one step). A first surface that arrives with the
+    device already inside it starts through the device and drifts to where it belongs, as below.
+
+    **Passive updates.** An update moves the parameters (q, n, 1/ρ, K) towards the new ones by the
+    fraction w = 1 − exp(−Δt/τ) (Δt since the previous update, ``tau`` s), and by less if that
+    would change the force rendered at the device's last position by more than ``df_max`` N: a
+    late correction of the model is felt as a drift of at most ``df_max`` per update (50 N/s at
+    1 kHz), never as a step; the force that the device's own motion changes is rendered at once
+    (it is the model's). What energy the drift can still inject is bounded by the device's
+    controller (ros/passivity.py). An update older than ``stale_s`` (none arriving) renders
+    zero; a non-finite update is ignored.
+    """
+
+    def __init__(self, exponent: float = 1.5, tau: float = 0.03, stale_s: float = 0.5,
+                 f_max: float = 50.0, depth_floor: float = 1e-3, rho_min: float = 0.01, rho_max: float = 10.0,
+                 prior_stiffness: float = 6000.0, df_max: float = 0.05):
+        for name, v in (("exponent", exponent), ("tau", tau), ("stale_s", stale_s), ("f_max", f_max),
+                        ("prior_stiffness", prior_stiffness), ("df_max", df_max),
+                        ("depth_floor", depth_floor), ("rho_min", rho_min), ("rho_max", rho_max)):
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name}: got {v!r}; allowed: a finite number > 0")
+        self.exponent, self.tau, self.stale_s, self.f_max = float(exponent), float(tau), float(stale_s), float(f_max)
+        self.depth_floor, self.rho_min, self.rho_max = float(depth_floor), float(rho_min), float(rho_max)
+        self.df_max = float(df_max)
+        self.t = -math.inf
+        self.updates = 0
+        self.has_plane = False
+        self.q = np.zeros(3)              # a point of the surface of tool centres, m
+        self.n = np.zeros(3)              # its normal
+        self.rho = math.inf               # m, curvature radius of that surface (inf: plane)
+        self.stiffness = float(prior_stiffness)   # K, N/m^p: the prior until the first contact update
+        self._rho_est = math.inf
+        self._rhos: list[float] = []
+        self._last_qn = None
+        self._t_upd = None
+        self._x_last = None               # the device's last rendered position
+
+    def update(self, t: float, active: bool, normal, depth: float, force, device, v_max=None) -> None:
+        """An update (same arguments as :meth:`LocalContactModel.update`; ``v_max`` unused)."""
+        vals = [float(c) for c in (*normal, depth, *force, *device, t)]
+        if not all(math.isfinite(c) for c in vals):
+            return
+        n = np.array(normal, float)
+        nn = float(np.linalg.norm(n))
+        if nn == 0.0 or (depth == 0.0 and active):     # no plane (far, or a cloth): keep the model
+            self.t = float(t)
+            return
+        n = n / nn
+        q = np.array(device, float) + float(depth) * n
+        if self._last_qn is not None:
+            q1, n1 = self._last_qn
+            dn = float(np.linalg.norm(n - n1))
+            dq = float(np.linalg.norm(q - q1))
+            if dn > 5e-2 and dq > 3e-3:
+                self._rhos = (self._rhos + [min(max(dq / dn, self.rho_min), self.rho_max)])[-9:]
+                self._rho_est = float(np.median(self._rhos))
+                self._last_qn = (q, n)
+        else:
+            self._last_qn = (q, n)
+        fn = float(np.dot(np.asarray(force, float), n))
+        k_new = fn / float(depth) ** self.exponent if (active and depth >= self.depth_floor and fn > 0) else None
+        if not self.has_plane:
+            self.q, self.n, self.rho = q, n, self._rho_est
+            self.has_plane = True
+            if k_new is not None:
+                self.stiffness = k_new
+            if self._x_last is not None:               # the device is already inside: the surface
+                d0, _ = self.depth_normal(self._x_last)    # starts through it and drifts to q
+                if d0 > 0:
+                    self.q = q - d0 * n
+        else:
+            w = 1.0 - math.exp(-max(t - self._t_upd, 0.0) / self.tau)
+            old = (self.q, self.n, self.rho, self.stiffness)
+            new = self._blend(old, q, n, self._rho_est, k_new, w)
+            if self._x_last is not None:
+                df = float(np.linalg.norm(self._force(new, self._x_last) - self._force(old, self._x_last)))
+                if df > self.df_max:
+                    new = self._blend(old, q, n, self._rho_est, k_new, w * self.df_max / df)
+            self.q, self.n, self.rho, self.stiffness = new
+        self._t_upd = float(t)
+        self.t = float(t)
+        self.updates += 1
+
+    @staticmethod
+    def _blend(old, q, n, rho, k, w):
+        q0, n0, rho0, k0 = old
+        q1 = q0 + w * (q - q0)
+        m = n0 + w * (n - n0)
+        n1 = m / float(np.linalg.norm(m))
+        if math.isfinite(rho):                  # blended as a curvature: a plane is κ = 0
+            kap = (0.0 if not math.isfinite(rho0) else 1.0 / rho0) + w * (1.0 / rho - (0.0 if not math.isfinite(rho0)
+                                                                                          else 1.0 / rho0))
+            rho1 = 1.0 / kap if kap > 0 else math.inf
+        else:
+            rho1 = rho0
+        k1 = k0 if k is None else k0 + w * (k - k0)
+        return q1, n1, rho1, k1
+
+    def _force(self, params, x) -> np.ndarray:
+        q, n, rho, k = params
+        d, nx = self._depth_normal(q, n, rho, x)
+        return min(k * d ** self.exponent, self.f_max) * nx if d > 0 else np.zeros(3)
+
+    @staticmethod
+    def _depth_normal(q, n, rho, x):
+        x = np.asarray(x, float)
+        if math.isfinite(rho):
+            dv = x - (q - rho * n)
+            r = float(np.linalg.norm(dv))
+            return rho - r, (dv / r if r > 0 else n)
+        return float((q - x) @ n), n
+
+    def depth_normal(self, x) -> tuple[float, np.ndarray]:
+        """δ(x) (m, > 0 inside) and n(x) of the model's surface."""
+        return self._depth_normal(self.q, self.n, self.rho, x)
+
+    def render(self, t: float, x) -> np.ndarray:
+        """The force (3,) N of the model at the tool centre ``x`` (m) at time ``t`` (s)."""
+        self._x_last = np.array(x, float)
+        if t - self.t > self.stale_s or not self.has_plane or self.stiffness <= 0.0:
+            return np.zeros(3)
+        return self._force((self.q, self.n, self.rho, self.stiffness), x)

@@ -72,7 +72,100 @@ class PassivityController:
         return out
 
 
-CONTROLLERS = ("none", "tdpa")
+class EnergyFollowingController:
+    """TDPA with the energy split by direction and reference-energy following, at one port
+    (after Ryu, Preusche, Hannaford & Hirzinger 2005, "Time domain passivity control with
+    reference energy following", IEEE TCST 13(5); Ryu & Preusche 2007, ICRA: the energy flows
+    split by direction).
+
+    The port's energy is kept as two monotone sums (J), the energy the hand put in and the energy
+    the port gave back,
+
+        E_in(n)  = Σ max(−f·v, 0)·Δt,        E_out(n) = Σ max(f_out·v, 0)·Δt,      E = E_in − E_out,
+
+    so a flow that merely changes sign (a hand at rest, a buzz) is not netted into a deficit
+    that the controller then answers all at once. An elastic contact that pushes with |f| still
+    holds up to E_ref = |f|²/(2K̂) that it may give back on unloading (K̂ N/m: the port's
+    stiffness, estimated from df/dx while pressing in, ≥ ``k_floor``); the controller therefore
+    follows the *reference* E ≥ E_ref instead of waiting for E < 0: it dissipates the deficit
+    D = E_ref − E ahead of the unloading, spread over ``tau`` seconds,
+
+        α*(n) = D / (tau · (|v|² + v_c²)),    α(n) = α(n−1) + clip(α* − α(n−1), ±Δα_max),
+        α ≤ α_max,     f_out = f − α·v                                              (N·s/m, N)
+
+    (v_c a velocity floor, so that a hand at rest is not met with an unbounded damper; Δα_max
+    bounds the force step α makes). When the reference fails — the hand withdraws faster than
+    the deficit was dissipated — the plain TDPA law of :class:`PassivityController` takes over
+    for the sample whose E would go below zero (passivity first). The damping is therefore
+    continuous in time except where it prevents E < 0; it acts where a delay makes the port
+    active, ahead of the withdrawal, and not at all on a passive port (E ≥ E_ref throughout).
+    """
+
+    def __init__(self, dt: float, alpha_max: float = math.inf, enabled: bool = True, tau: float = 0.05,
+                 v_c: float = 0.01, dalpha_max: float = 2.0, k_floor: float = 100.0, k_max: float = 2.0e4):
+        if not (math.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt: got {dt!r}; allowed: a finite number > 0 s")
+        if not (alpha_max > 0):
+            raise ValueError(f"alpha_max: got {alpha_max!r}; allowed: a number > 0 N·s/m (inf: no limit)")
+        for name, v in (("tau", tau), ("v_c", v_c), ("dalpha_max", dalpha_max), ("k_floor", k_floor)):
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name}: got {v!r}; allowed: a finite number > 0")
+        self.dt, self.alpha_max, self.enabled = float(dt), float(alpha_max), bool(enabled)
+        self.tau, self.v_c, self.dalpha_max = float(tau), float(v_c), float(dalpha_max)
+        self.k_floor, self.k_max = float(k_floor), float(k_max)
+        self.reset()
+
+    def reset(self) -> None:
+        self.e_in = self.e_out = 0.0
+        self.energy = self.energy_min = self.dissipated = self.alpha = 0.0
+        self.active_samples = 0
+        self.k_hat = self.k_floor
+        self._x = np.zeros(3)
+        self._f_prev = None
+        self.e_ref = 0.0
+
+    def step(self, f, v) -> np.ndarray:
+        f = np.asarray(f, dtype=float)
+        v = np.asarray(v, dtype=float)
+        dt = self.dt
+        # stiffness estimate: the force's growth against the motion into it (|Δf| / |Δx| pressing in)
+        dx = v * dt
+        if self._f_prev is not None:
+            df = float(np.linalg.norm(f)) - float(np.linalg.norm(self._f_prev))
+            step = float(np.linalg.norm(dx))
+            if df > 0 and step > 1e-7 and float(f @ v) < 0:
+                k = min(df / step, self.k_max)
+                self.k_hat += 0.02 * (k - self.k_hat)
+        self._f_prev = f
+        fm2 = float(f @ f)
+        self.e_ref = fm2 / (2.0 * max(self.k_hat, self.k_floor))
+        v2 = float(v @ v)
+        p_in = -float(f @ v) * dt                   # energy into the port this sample, before control
+        alpha = 0.0
+        if self.enabled:
+            deficit = self.e_ref - (self.energy + p_in)
+            target = min(max(deficit, 0.0) / (self.tau * (v2 + self.v_c ** 2)), self.alpha_max)
+            alpha = self.alpha + min(max(target - self.alpha, -self.dalpha_max), self.dalpha_max)
+            alpha = min(max(alpha, 0.0), self.alpha_max)
+            e_after = self.energy + p_in + alpha * v2 * dt
+            if e_after < 0.0 and v2 > 1e-12:        # the reference failed: plain TDPA for this sample
+                alpha = min(alpha + (-e_after) / (v2 * dt), self.alpha_max)
+        out = f - alpha * v
+        self.alpha = alpha
+        p = -float(out @ v) * dt                    # energy into the port after control
+        if p >= 0:
+            self.e_in += p
+        else:
+            self.e_out -= p
+        if alpha > 0.0:
+            self.active_samples += 1
+            self.dissipated += alpha * v2 * dt
+        self.energy = self.e_in - self.e_out
+        self.energy_min = min(self.energy_min, self.energy)
+        return out
+
+
+CONTROLLERS = ("none", "tdpa", "tdpa_er")
 
 
 def make_controller(kind: str, dt: float, mass_kg: float = 0.045, damping_n_s_per_m: float = 0.0,
@@ -85,4 +178,6 @@ def make_controller(kind: str, dt: float, mass_kg: float = 0.045, damping_n_s_pe
         return PassivityController(dt, alpha_max=a_max, enabled=False)
     if kind == "tdpa":
         return PassivityController(dt, alpha_max=a_max)
+    if kind == "tdpa_er":
+        return EnergyFollowingController(dt, alpha_max=a_max)
     raise ValueError(f"controller: got {kind!r}; allowed: one of {', '.join(CONTROLLERS)}")
