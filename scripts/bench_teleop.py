@@ -1,10 +1,18 @@
 #!/usr/bin/env python3
-"""The closed haptic loop through an emulated network: stable or not, with and without passivity.
+"""The closed haptic loop through an emulated network: what the hand feels, per controller.
 
     .venv/bin/python scripts/bench_teleop.py --delay-ms D [--jitter 0.2] [--loss 0.01] \\
-        [--no-passivity] [--scene sphere_fem|flag] [--motion press|stroke|push_flag] [--seconds 8] \\
-        [--network-at device|sim] --json FILE
+        [--controller mmt|tdpa_er|tdpa|none] [--no-passivity] [--scene sphere_fem|flag] \\
+        [--motion press|stroke|push_flag] [--seconds 8] [--network-at device|sim] --json FILE
     .venv/bin/python scripts/bench_teleop.py --delay-ms 0,10,50,100,200 --plot PNG --json FILE   # sweep, on and off
+    .venv/bin/python scripts/bench_teleop.py --zwidth --json FILE --plot PNG          # Z-width (ROS-free loop)
+
+``--controller`` (default ``mmt``, the shipped configuration; docs/teleop.md compares them):
+``mmt`` puts probe_node beside the device with the mediated local model (``local_model_type:
+mediated``) and the network towards sim_node, the device's controller ``tdpa_er``; ``tdpa_er``
+and ``tdpa`` keep the network between the device and probe_node (tracking local model beside
+sim_node) with that controller at the device; ``none`` (= ``--no-passivity``): the same without
+a controller (the observer still runs).
 
 ``--network-at sim`` puts the network between probe_node — beside the device, rendering the local
 model at every device pose — and sim_node (three lines: probe/pose out, probe/wrench and
@@ -17,13 +25,22 @@ one-way delay D, a jitter of ``jitter``·D (standard deviation) and ``loss``) an
 ``--no-passivity``). This process records the device's poses as they leave it.
 
 Written to ``--json``:
-- ``delay_ms``, ``passivity``;
-- ``energy_min_j``: the passivity observer's minimum (virtual_device's own report);
+- ``delay_ms``, ``controller``, ``passivity``, ``network_at``;
+- the feel, from the device's own trace against the body's quasi-static force computed from the
+  core once per run (deform_sim_ros.bench.feel: its docstring defines each): ``ripple_rel``,
+  ``max_step_n``, ``transparency_rel``, ``pop_through_s``, ``energy_min_j`` (the observer's
+  minimum over the trace);
+- ``poses_sent`` (the device's ticks), ``poses_relayed`` (poses this process received behind the
+  channel: ``operator/pose``, or ``probe/pose`` with the network at the sim), ``poses_lost``
+  (the difference), ``start_lost_s`` (device time from its first pose to the first relayed one);
+  ``valid``: the start was not lost (``start_lost_s`` ≤ the delay + 3 jitter + ``START_SLACK_S``)
+  and no more was lost than the channel's ``loss`` + ``LOSS_SLACK``; an invalid run is never stable;
 - ``vel_rms_mps``: RMS of the device velocity minus its 100 ms moving average over the last 2 s
   (the scripted motion is smooth and slow; what remains is oscillation), from virtual_device's
   own trace (``trace_file``: every 1 kHz tick, none lost on the way; ``velocity_from`` says so);
-- ``stable``: vel_rms_mps below ``STABLE_VEL_RMS`` (2 cm/s: a hand feels a 0.3 mm tremor at
-  ~10 Hz as a buzz; the unstable loops measured here shake it at ~1 m/s);
+- ``stable``: valid, and feel.stable (bounded energy injection, ripple, force steps), and
+  vel_rms_mps below ``STABLE_VEL_RMS`` (2 cm/s: a hand feels a 0.3 mm tremor at ~10 Hz as a
+  buzz; the unstable loops measured here shake it at ~1 m/s);
 - ``peak_force_n``: the largest feedback the device received.
 
 Every process runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and one ROS_DOMAIN_ID (the
@@ -48,6 +65,19 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 STABLE_VEL_RMS = 0.02       # m/s
+START_SLACK_S = 0.05        # s: the first relayed pose may come this much after the first sent (+ the delay)
+LOSS_SLACK = 0.05           # poses lost beyond the channel's loss probability: the run is invalid
+CONTROLLERS = ("mmt", "tdpa_er", "tdpa", "none")
+_CURVES: dict = {}
+
+
+def curves_for(scene: str):
+    """The scene's quasi-static force curves (deform_sim_ros.bench.feel.sphere_curves), computed
+    from the core once per process and scene."""
+    if scene not in _CURVES:
+        from deform_sim_ros.bench.feel import sphere_curves
+        _CURVES[scene] = sphere_curves(scene)
+    return _CURVES[scene]
 
 
 def _env():
@@ -76,30 +106,50 @@ def _stop(p, timeout=10.0):
 
 
 def run(delay_ms: float, passivity: bool, jitter: float, loss: float, scene: str, motion: str,
-        seconds: float, trace: Path | None = None, network_at: str = "device") -> dict:
+        seconds: float, trace: Path | None = None, network_at: str | None = None, controller: str | None = None) -> dict:
+    """One session; ``controller`` one of :data:`CONTROLLERS` (None: ``tdpa_er`` with
+    ``passivity``, else ``none``; ``network_at`` None: where ``controller`` puts it)."""
     import rclpy
     from geometry_msgs.msg import PoseStamped, WrenchStamped
     from rclpy.qos import QoSProfile
 
+    if controller is None:
+        controller = "tdpa_er" if passivity else "none"
+    if controller not in CONTROLLERS:
+        raise ValueError(f"controller: got {controller!r}; allowed: one of {', '.join(CONTROLLERS)}")
+    mediated = controller == "mmt"
+    network_at = network_at or ("sim" if mediated else "device")
+    dev_controller = "tdpa_er" if mediated else controller
+    passivity = dev_controller != "none"
     env = _env()
     log_dir = Path(tempfile.mkdtemp(prefix="bench_teleop_"))
     trace = trace or log_dir / "trace.npz"     # the device's own samples: the velocity comes from them
     rclpy.init()
     node = rclpy.create_node("bench_teleop")
-    poses, forces, lock = [], [], threading.Lock()
+    poses, forces, relayed, lock = [], [], [], threading.Lock()
+
+    def stamp_of(m):
+        return m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
 
     def on_pose(m):
         with lock:
-            poses.append((time.monotonic(), m.pose.position.x, m.pose.position.y, m.pose.position.z))
+            poses.append((stamp_of(m), m.pose.position.x, m.pose.position.y, m.pose.position.z))
+
+    def on_relayed(m):
+        with lock:
+            relayed.append(stamp_of(m))
 
     def on_force(m):
         with lock:
             forces.append(float(np.linalg.norm([m.wrench.force.x, m.wrench.force.y, m.wrench.force.z])))
     dev_ns = "dev/" if network_at == "device" else ""
     node.create_subscription(PoseStamped, f"{dev_ns}operator/pose", on_pose, QoSProfile(depth=1000))
+    node.create_subscription(PoseStamped, "operator/pose" if network_at == "device" else "probe/pose", on_relayed,
+                             QoSProfile(depth=1000))
     node.create_subscription(WrenchStamped, f"{dev_ns}operator/force_feedback", on_force, QoSProfile(depth=1000))
     spin = threading.Thread(target=rclpy.spin, args=(node,), daemon=True)
     spin.start()
+    curves = curves_for(scene) if not scene.startswith("flag") else None   # computed while the nodes start
     procs = []
     try:
         procs.append(_start("sim_node", ["--params-file", str(REPO / "config/sim_node.yaml"), "-p", f"scene:={scene}",
@@ -112,6 +162,7 @@ def run(delay_ms: float, passivity: bool, jitter: float, loss: float, scene: str
                      "-p", "types:=[geometry_msgs/msg/PoseStamped,geometry_msgs/msg/WrenchStamped]"]
         else:                                    # device, probe_node (local model) | network | sim_node
             procs.append(_start("probe_node", ["--params-file", str(REPO / "config/probe.yaml"),
+                                               "-p", f"local_model_type:={'mediated' if mediated else 'tracking'}",
                                                "-r", "probe/pose:=op/probe/pose", "-r", "probe/wrench:=op/probe/wrench",
                                                "-r", "probe/local_model:=op/probe/local_model"], env, log_dir))
             lines = ["-p", "inputs:=[op/probe/pose,probe/wrench,probe/local_model]",
@@ -130,24 +181,27 @@ def run(delay_ms: float, passivity: bool, jitter: float, loss: float, scene: str
             "--params-file", str(REPO / "config/virtual_device.yaml"), "-p", f"scene:={scene}",
             "-p", f"motion:={motion}", "-p", "period:=4.0", "-p", f"duration_s:={seconds}",
             "-p", f"passivity:={'true' if passivity else 'false'}",
+            *(["-p", f"controller:={dev_controller}"] if passivity else []),
             "-p", f"trace_file:={trace}",
             *(["-r", "operator/pose:=dev/operator/pose", "-r", "operator/force_feedback:=dev/operator/force_feedback"]
               if network_at == "device" else [])],
             env, log_dir)
         procs.append(dev)
         dev.wait(timeout=seconds + 120)
+        time.sleep(min(2 * d * 1e-3 + 0.5, 2.0))   # the last poses still on the line
     finally:
         for p in reversed(procs):
             _stop(p)
         node.destroy_node()
         rclpy.try_shutdown()
-    log = (log_dir / "virtual_device.log").read_text()
-    m = re.findall(r"passivity: energy_min_j=(\S+)", log)
     with lock:
         arr = np.array(poses)
         peak = max(forces) if forces else 0.0
+        rel = np.array(relayed)
     vel_rms = float("nan")
     source = "poses received here"
+    tr = None
+    cols = None
     if trace is not None and Path(trace).is_file():      # the device's own samples: none lost
         z = np.load(trace)
         cols = list(z["columns"])
@@ -164,11 +218,34 @@ def run(delay_ms: float, passivity: bool, jitter: float, loss: float, scene: str
         smooth = np.stack([np.convolve(v[:, i], kern, mode="same") for i in range(3)], axis=1)
         tail = slice(max(len(v) - 2000, k), len(v) - k)
         vel_rms = float(np.sqrt(np.mean(np.sum((v[tail] - smooth[tail]) ** 2, axis=1))))
-    return {"delay_ms": delay_ms, "passivity": passivity, "network_at": network_at, "jitter": jitter, "loss": loss, "scene": scene,
-            "motion": motion, "energy_min_j": float(m[-1]) if m else float("nan"), "vel_rms_mps": vel_rms,
-            "stable": bool(vel_rms < STABLE_VEL_RMS), "peak_force_n": peak, "poses": int(len(arr)),
-            "velocity_from": source,
-            "logs": str(log_dir), "trace": str(trace) if trace else None}
+    sent = int(len(tr)) if tr is not None else int(len(poses))
+    with lock:
+        sent_stamps = np.array([p[0] for p in poses])
+    start_lost = (float(rel.min() - sent_stamps.min()) if len(rel) and len(sent_stamps) else float("inf"))
+    lost = sent - int(len(rel))
+    valid = bool(start_lost <= d * 1e-3 * (1 + 3 * jitter) + START_SLACK_S and sent > 0
+                 and lost <= (loss + LOSS_SLACK) * sent)
+    out = {"delay_ms": delay_ms, "controller": controller, "passivity": passivity, "network_at": network_at,
+           "jitter": jitter, "loss": loss, "scene": scene, "motion": motion}
+    if tr is not None and curves is not None:
+        from deform_sim_ros.bench.feel import stable as feel_stable
+        from deform_sim_ros.bench.feel import trace_feel
+        from deform_sim_ros.core import load_scene
+        body = load_scene(scene).body
+        fe = trace_feel(tr, cols, tuple(body.center), float(body.radius) * float(getattr(body, "scale", 1.0) or 1.0),
+                        float(load_scene(scene).contact.probe_radius), curves, f_max=3.3)
+        out.update(fe.as_dict())
+        feel_ok = feel_stable(fe, valid)
+    else:
+        e = tr[:, cols.index("energy_j")] if tr is not None else np.array([np.nan])
+        out["energy_min_j"] = float(min(np.nanmin(e), 0.0)) if np.isfinite(e).any() else None
+        feel_ok = valid
+    out.update({"poses_sent": sent, "poses_relayed": int(len(rel)), "poses_lost": lost,
+                "start_lost_s": start_lost if np.isfinite(start_lost) else None, "valid": valid,
+                "vel_rms_mps": vel_rms, "stable": bool(feel_ok and vel_rms < STABLE_VEL_RMS), "peak_force_n": peak,
+                "poses": int(len(arr)), "velocity_from": source, "logs": str(log_dir),
+                "trace": str(trace) if trace else None})
+    return out
 
 
 def plot(results: list, out: Path) -> None:
@@ -214,12 +291,15 @@ def main(argv=None):
                     help="one-way delay of each line, ms (comma-separated for a sweep, with --plot)")
     ap.add_argument("--jitter", type=float, default=0.2, help="jitter standard deviation / delay (default 0.2)")
     ap.add_argument("--loss", type=float, default=0.01, help="loss probability per message (default 0.01)")
-    ap.add_argument("--no-passivity", action="store_true")
+    ap.add_argument("--no-passivity", action="store_true", help="= --controller none")
+    ap.add_argument("--controller", default=None, choices=CONTROLLERS,
+                    help="mmt (default: the mediated model beside the device, network towards sim_node, tdpa_er "
+                         "at the device), tdpa_er, tdpa, none (network between the device and probe_node)")
     ap.add_argument("--scene", default="sphere_fem")
     ap.add_argument("--motion", default=None, choices=("press", "stroke", "push_flag"),
                     help="default: press on a sphere, push_flag on a flag")
     ap.add_argument("--seconds", type=float, default=8.0)
-    ap.add_argument("--network-at", default="device", choices=("device", "sim"),
+    ap.add_argument("--network-at", default=None, choices=("device", "sim"),
                     help="where the network sits: between the device and probe_node (default), or between "
                          "probe_node, beside the device with its local model, and sim_node")
     ap.add_argument("--json", default=None, help="write the result here (a list with --plot)")
@@ -232,8 +312,9 @@ def main(argv=None):
     if a.plot is None:
         if len(delays) != 1:
             ap.error("--delay-ms: one value without --plot")
-        r = run(delays[0], not a.no_passivity, a.jitter, a.loss, a.scene, motion, a.seconds,
-                network_at=a.network_at)
+        ctl = "none" if a.no_passivity else (a.controller or "mmt")
+        r = run(delays[0], ctl != "none", a.jitter, a.loss, a.scene, motion, a.seconds,
+                network_at=a.network_at, controller=ctl)
         print(json.dumps(r, indent=1))
         if a.json:
             Path(a.json).write_text(json.dumps(r, indent=1) + "\n")
@@ -242,8 +323,10 @@ def main(argv=None):
     results = []
     for d in delays:
         for on in (True, False):
+            ctl = (a.controller or "mmt") if on else "none"
             r = run(d, on, a.jitter, a.loss, a.scene, motion, a.seconds,
-                    trace=trace_dir / f"{a.scene}_{d:g}ms_{'on' if on else 'off'}.npz", network_at=a.network_at)
+                    trace=trace_dir / f"{a.scene}_{d:g}ms_{'on' if on else 'off'}.npz", network_at=a.network_at,
+                    controller=ctl)
             print(json.dumps({k: v for k, v in r.items() if k not in ("logs",)}), flush=True)
             results.append(r)
     plot(results, a.plot)

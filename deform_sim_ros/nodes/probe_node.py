@@ -57,7 +57,7 @@ from ..ros import cdr, qos
 from ..ros import params as P
 from ..ros.executor import EXECUTORS, main_exit
 from ..ros.feedback import ForceShaper
-from ..ros.local_model import LOCAL_MODEL_FIELDS, LocalContactModel
+from ..ros.local_model import LOCAL_MODEL_FIELDS, LocalContactModel, MediatedContactModel
 from ..ros.pose_guard import PoseGuard
 from ..ros.rate import RateLoop
 from ..ros.teleop import TeleopMap, quat_from_rpy
@@ -104,6 +104,14 @@ SPEC = [
             low=0.5, high=3.0),
     P.Param("local_model_max_stiffness", 1.0e4, "bound of the local model's dF/dδ", "N/m",
             low=0.0, high=1.0e7, low_open=True),
+    P.Param("local_model_type", "tracking", "tracking: the simulation's force extrapolated about its last "
+            "pose (probe_node beside sim_node); mediated: the operator side's own contact model, updated "
+            "passively from late results (probe_node beside the device, the network towards sim_node: "
+            "model-mediated teleoperation, ros/local_model.py MediatedContactModel)",
+            choices=("tracking", "mediated"), read_only="the local model is built at start-up"),
+    P.Param("mediated_prior_stiffness", 6000.0, "mediated model: stiffness K of F = K·δ^1.5 before the first "
+            "contact update (sphere_fem: 6.1e3)", "N/m^1.5", low=0.0, high=1.0e9, low_open=True,
+            read_only="the local model is built at start-up"),
     P.Param("watchdog_rate_hz", 200.0, "rate of the staleness check", "Hz", low=1.0, high=2000.0),
     P.Param("diagnostics_rate_hz", 1.0, "rate of /diagnostics", "Hz", low=0.01, high=100.0),
     P.Param("executor", "events", "rclpy executor", choices=EXECUTORS,
@@ -143,8 +151,11 @@ class ProbeNode(Node):
         self._last_pose_rx: float | None = None
         self._last_wrench_rx: float | None = None
         self._last_model_rx: float | None = None
-        self.model = LocalContactModel(k_max=p.local_model_max_stiffness, exponent=p.local_model_exponent,
-                                       stale_s=p.stale_timeout_s)
+        if p.local_model_type == "mediated":
+            self.model = MediatedContactModel(prior_stiffness=p.mediated_prior_stiffness)
+        else:
+            self.model = LocalContactModel(k_max=p.local_model_max_stiffness, exponent=p.local_model_exponent,
+                                           stale_s=p.stale_timeout_s)
         self._last_feedback_tx = 0.0
         self._stale = True
         self.n = {"poses": 0, "published": 0, "clamped": 0, "wrenches": 0, "feedback": 0,
@@ -181,7 +192,8 @@ class ProbeNode(Node):
                 self.map.set_mapping(p.scale, p.offset, rotation_of(p), p.workspace_min, p.workspace_max)
             if changed.keys() & set(SHAPING):
                 self.shaper.set_limits(p.force_scale, p.max_force_n, p.max_force_rate_n_per_s)
-            if changed.keys() & {"local_model_exponent", "local_model_max_stiffness", "stale_timeout_s"}:
+            if (changed.keys() & {"local_model_exponent", "local_model_max_stiffness", "stale_timeout_s"}
+                    and isinstance(self.model, LocalContactModel)):
                 self.model.exponent = p.local_model_exponent
                 self.model.k_max = p.local_model_max_stiffness
                 self.model.stale_s = p.stale_timeout_s

@@ -29,7 +29,7 @@ from ..core.haptic_device import DeviceParams, HandDevice
 from ..ros import cdr, qos
 from ..ros import params as P
 from ..ros.executor import EXECUTORS, main_exit
-from ..ros.passivity import PassivityController
+from ..ros.passivity import CONTROLLERS, make_controller
 from ..ros.rate import RateLoop
 from .operator_demo import SPEC as _DEMO_SPEC
 from .operator_demo import _motion_from
@@ -52,8 +52,11 @@ SPEC = [r for r in _DEMO_SPEC if r.name in _MOTION_PARAMS] + [
     P.Param("hand_damping_n_s_per_m", 4.0, "damping b_h of the hand's grip", "N·s/m", low=0.0, high=1.0e3, read_only=RO),
     P.Param("feedback_timeout_s", 0.1, "feedback older than this (or none yet) counts as zero", "s",
             low=0.0, high=10.0, low_open=True, read_only=RO),
-    P.Param("passivity", False, "time-domain passivity controller on the feedback (Hannaford & Ryu 2002; "
-            "deform_sim_ros.ros.passivity): damps what a delayed loop would otherwise inject", read_only=RO),
+    P.Param("passivity", False, "passivity controller on the feedback (deform_sim_ros.ros.passivity): damps "
+            "what a delayed loop would otherwise inject; which one: controller", read_only=RO),
+    P.Param("controller", "tdpa_er", "with passivity on: tdpa (Hannaford & Ryu 2002) or tdpa_er (energy split by "
+            "direction, reference-energy following: continuous damping, no chatter); off: observer only",
+            choices=CONTROLLERS[1:], read_only=RO),
     P.Param("passivity_alpha_max", 0.0, "largest damping the controller renders (0: mass_kg · rate_hz, the "
             "stable limit of the device step)", "N·s/m", low=0.0, high=1.0e5, read_only=RO),
     P.Param("frame_id", "device", "frame_id of operator/pose, and expected on operator/force_feedback", read_only=RO),
@@ -86,8 +89,8 @@ class VirtualDevice(Node):
         x0 = self.motion.device(0.0)
         self.device = HandDevice(DeviceParams(p.mass_kg, p.viscous_n_s_per_m, p.coulomb_n, p.max_force_n,
                                               p.hand_stiffness_n_per_m, p.hand_damping_n_s_per_m), x=x0)
-        alpha_max = p.passivity_alpha_max or p.mass_kg * p.rate_hz
-        self.passivity = PassivityController(self.h, alpha_max=alpha_max, enabled=p.passivity)
+        self.passivity = make_controller(p.controller if p.passivity else "none", self.h, mass_kg=p.mass_kg,
+                                         alpha_max=p.passivity_alpha_max)
         self._lock = threading.Lock()
         self._fb = (0.0, 0.0, 0.0)
         self._fb_rx: float | None = None
@@ -114,7 +117,7 @@ class VirtualDevice(Node):
             f"ready: motion {self.motion.kind} at {self.p.rate_hz:g} Hz, hand k_h {d.hand_stiffness_n_per_m} N/m "
             f"b_h {d.hand_damping_n_s_per_m} N·s/m, device m {d.mass_kg} kg b {d.viscous_n_s_per_m} N·s/m "
             f"F_c {d.coulomb_n} N, limit {d.max_force_n} N, duration {self.p.duration_s or 'forever'} s, "
-            f"passivity {'on' if self.p.passivity else 'off (observer only)'}")
+            f"passivity {self.p.controller if self.p.passivity else 'off (observer only)'}")
 
     def close(self):
         self._loop.stop()
@@ -130,7 +133,8 @@ class VirtualDevice(Node):
         path = self.p.trace_file
         try:
             n = self._n_trace
-            np.savez(path, columns=np.array(TRACE_COLUMNS), trace=self._trace[:n], passivity=self.p.passivity)
+            np.savez(path, columns=np.array(TRACE_COLUMNS), trace=self._trace[:n], passivity=self.p.passivity,
+                     controller=self.p.controller if self.p.passivity else "none")
             self.get_logger().info(f"trace: {n} ticks written to {path}")
         except OSError as e:
             self.get_logger().error(f"trace_file {path!r}: {e}")

@@ -188,10 +188,9 @@ class MediatedContactModel:
         self.t = -math.inf
         self.updates = 0
         self.has_plane = False
-        self.q = np.zeros(3)              # a point of the surface of tool centres, m
-        self.n = np.zeros(3)              # its normal
-        self.rho = math.inf               # m, curvature radius of that surface (inf: plane)
-        self.stiffness = float(prior_stiffness)   # K, N/m^p: the prior until the first contact update
+        # (q: a point of the surface of tool centres (m), n: its normal, κ = 1/ρ its curvature
+        # (1/m, 0: a plane), K (N/m^p): the prior until the first contact update)
+        self._p = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, float(prior_stiffness))
         self._rho_est = math.inf
         self._rhos: list[float] = []
         self._last_qn = None
@@ -199,87 +198,109 @@ class MediatedContactModel:
         self._x_last = None               # the device's last rendered position
 
     def update(self, t: float, active: bool, normal, depth: float, force, device, v_max=None) -> None:
-        """An update (same arguments as :meth:`LocalContactModel.update`; ``v_max`` unused)."""
-        vals = [float(c) for c in (*normal, depth, *force, *device, t)]
-        if not all(math.isfinite(c) for c in vals):
+        """An update (same arguments as :meth:`LocalContactModel.update`; ``v_max`` unused).
+        Plain floats: it runs at every physics tick."""
+        nx, ny, nz = float(normal[0]), float(normal[1]), float(normal[2])
+        fx, fy, fz = float(force[0]), float(force[1]), float(force[2])
+        px, py, pz = float(device[0]), float(device[1]), float(device[2])
+        depth, t = float(depth), float(t)
+        if not all(math.isfinite(c) for c in (nx, ny, nz, fx, fy, fz, px, py, pz, depth, t)):
             return
-        n = np.array(normal, float)
-        nn = float(np.linalg.norm(n))
+        nn = math.sqrt(nx * nx + ny * ny + nz * nz)
         if nn == 0.0 or (depth == 0.0 and active):     # no plane (far, or a cloth): keep the model
-            self.t = float(t)
+            self.t = t
             return
-        n = n / nn
-        q = np.array(device, float) + float(depth) * n
+        n = (nx / nn, ny / nn, nz / nn)
+        q = (px + depth * n[0], py + depth * n[1], pz + depth * n[2])
         if self._last_qn is not None:
             q1, n1 = self._last_qn
-            dn = float(np.linalg.norm(n - n1))
-            dq = float(np.linalg.norm(q - q1))
+            dn = math.dist(n, n1)
+            dq = math.dist(q, q1)
             if dn > 5e-2 and dq > 3e-3:
                 self._rhos = (self._rhos + [min(max(dq / dn, self.rho_min), self.rho_max)])[-9:]
-                self._rho_est = float(np.median(self._rhos))
+                self._rho_est = sorted(self._rhos)[len(self._rhos) // 2]
                 self._last_qn = (q, n)
         else:
             self._last_qn = (q, n)
-        fn = float(np.dot(np.asarray(force, float), n))
-        k_new = fn / float(depth) ** self.exponent if (active and depth >= self.depth_floor and fn > 0) else None
+        fn = fx * n[0] + fy * n[1] + fz * n[2]
+        k_new = fn / depth ** self.exponent if (active and depth >= self.depth_floor and fn > 0) else None
         if not self.has_plane:
-            self.q, self.n, self.rho = q, n, self._rho_est
+            self._p = (q, n, 0.0 if not math.isfinite(self._rho_est) else 1.0 / self._rho_est,
+                       self._p[3] if k_new is None else k_new)
             self.has_plane = True
-            if k_new is not None:
-                self.stiffness = k_new
             if self._x_last is not None:               # the device is already inside: the surface
-                d0, _ = self.depth_normal(self._x_last)    # starts through it and drifts to q
+                d0, _ = self._depth_normal(self._p, self._x_last)    # starts through it and drifts to q
                 if d0 > 0:
-                    self.q = q - d0 * n
+                    self._p = ((q[0] - d0 * n[0], q[1] - d0 * n[1], q[2] - d0 * n[2]),) + self._p[1:]
         else:
             w = 1.0 - math.exp(-max(t - self._t_upd, 0.0) / self.tau)
-            old = (self.q, self.n, self.rho, self.stiffness)
-            new = self._blend(old, q, n, self._rho_est, k_new, w)
+            old = self._p
+            kap = 0.0 if not math.isfinite(self._rho_est) else 1.0 / self._rho_est
+            new = self._blend(old, q, n, kap, k_new, w)
             if self._x_last is not None:
-                df = float(np.linalg.norm(self._force(new, self._x_last) - self._force(old, self._x_last)))
+                f0 = self._force(old, self._x_last)
+                f1 = self._force(new, self._x_last)
+                df = math.dist(f0, f1)
                 if df > self.df_max:
-                    new = self._blend(old, q, n, self._rho_est, k_new, w * self.df_max / df)
-            self.q, self.n, self.rho, self.stiffness = new
-        self._t_upd = float(t)
-        self.t = float(t)
+                    new = self._blend(old, q, n, kap, k_new, w * self.df_max / df)
+            self._p = new
+        self._t_upd = t
+        self.t = t
         self.updates += 1
 
     @staticmethod
-    def _blend(old, q, n, rho, k, w):
-        q0, n0, rho0, k0 = old
-        q1 = q0 + w * (q - q0)
-        m = n0 + w * (n - n0)
-        n1 = m / float(np.linalg.norm(m))
-        if math.isfinite(rho):                  # blended as a curvature: a plane is κ = 0
-            kap = (0.0 if not math.isfinite(rho0) else 1.0 / rho0) + w * (1.0 / rho - (0.0 if not math.isfinite(rho0)
-                                                                                          else 1.0 / rho0))
-            rho1 = 1.0 / kap if kap > 0 else math.inf
-        else:
-            rho1 = rho0
-        k1 = k0 if k is None else k0 + w * (k - k0)
-        return q1, n1, rho1, k1
+    def _blend(old, q, n, kap, k, w):
+        """Parameters (q, n, κ = 1/ρ, K) moved by the fraction w towards (q, n, κ, K); κ stays
+        where it is until an estimate exists (κ 0 then means: no estimate, a plane)."""
+        q0, n0, kap0, k0 = old
+        q1 = (q0[0] + w * (q[0] - q0[0]), q0[1] + w * (q[1] - q0[1]), q0[2] + w * (q[2] - q0[2]))
+        mx, my, mz = n0[0] + w * (n[0] - n0[0]), n0[1] + w * (n[1] - n0[1]), n0[2] + w * (n[2] - n0[2])
+        mn = math.sqrt(mx * mx + my * my + mz * mz)
+        kap1 = kap0 + w * (kap - kap0) if kap > 0 else kap0
+        return q1, (mx / mn, my / mn, mz / mn), kap1, (k0 if k is None else k0 + w * (k - k0))
 
-    def _force(self, params, x) -> np.ndarray:
-        q, n, rho, k = params
-        d, nx = self._depth_normal(q, n, rho, x)
-        return min(k * d ** self.exponent, self.f_max) * nx if d > 0 else np.zeros(3)
+    def _force(self, params, x) -> tuple[float, float, float]:
+        d, n = self._depth_normal(params, x)
+        if d <= 0.0:
+            return (0.0, 0.0, 0.0)
+        f = min(params[3] * d ** self.exponent, self.f_max)
+        return (f * n[0], f * n[1], f * n[2])
 
     @staticmethod
-    def _depth_normal(q, n, rho, x):
-        x = np.asarray(x, float)
-        if math.isfinite(rho):
-            dv = x - (q - rho * n)
-            r = float(np.linalg.norm(dv))
-            return rho - r, (dv / r if r > 0 else n)
-        return float((q - x) @ n), n
+    def _depth_normal(params, x):
+        q, n, kap = params[0], params[1], params[2]
+        x0, x1, x2 = float(x[0]), float(x[1]), float(x[2])
+        if kap > 0.0:
+            rho = 1.0 / kap
+            dx, dy, dz = x0 - (q[0] - rho * n[0]), x1 - (q[1] - rho * n[1]), x2 - (q[2] - rho * n[2])
+            r = math.sqrt(dx * dx + dy * dy + dz * dz)
+            return rho - r, ((dx / r, dy / r, dz / r) if r > 0 else n)
+        return (q[0] - x0) * n[0] + (q[1] - x1) * n[1] + (q[2] - x2) * n[2], n
+
+    @property
+    def q(self) -> np.ndarray:
+        return np.array(self._p[0])
+
+    @property
+    def n(self) -> np.ndarray:
+        return np.array(self._p[1])
+
+    @property
+    def rho(self) -> float:
+        return 1.0 / self._p[2] if self._p[2] > 0 else math.inf
+
+    @property
+    def stiffness(self) -> float:
+        return self._p[3]
 
     def depth_normal(self, x) -> tuple[float, np.ndarray]:
         """δ(x) (m, > 0 inside) and n(x) of the model's surface."""
-        return self._depth_normal(self.q, self.n, self.rho, x)
+        d, n = self._depth_normal(self._p, x)
+        return d, np.array(n)
 
     def render(self, t: float, x) -> np.ndarray:
-        """The force (3,) N of the model at the tool centre ``x`` (m) at time ``t`` (s)."""
-        self._x_last = np.array(x, float)
-        if t - self.t > self.stale_s or not self.has_plane or self.stiffness <= 0.0:
+        """The force (3,) N of the model at the tool centre ``x`` (m) at time ``t`` (s). Plain floats."""
+        self._x_last = (float(x[0]), float(x[1]), float(x[2]))
+        if t - self.t > self.stale_s or not self.has_plane or self._p[3] <= 0.0:
             return np.zeros(3)
-        return self._force((self.q, self.n, self.rho, self.stiffness), x)
+        return np.array(self._force(self._p, self._x_last))
