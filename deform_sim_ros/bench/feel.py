@@ -45,7 +45,7 @@ HOLD_DEPTH = 1e-3       # m: a hold counts inside the body, target this deep
 FIT_WINDOW_S = 0.3      # s: window of each quadratic fit
 POP_DEPTH = 2e-3        # m
 POP_FRACTION = 0.1
-ENERGY_TOL_J = 5e-3     # J: ≈ the energy stored in sphere_fem pressed 1 cm (½·130 N/m·(1 cm)² = 6.5 mJ)
+ENERGY_TOL_J = 5e-3     # J: ≈ the energy of the bench press (body 0.4·F·δ = 1.8 mJ at 1.29 N, 3.5 mm; hand spring F²/2k_h = 4.2 mJ)
 RIPPLE_MAX = 0.10
 STEP_MAX_N = 0.5
 

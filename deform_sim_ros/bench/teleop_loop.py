@@ -25,7 +25,7 @@ guard. ``run_loop`` returns the same trace columns as virtual_device's ``trace_f
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -59,6 +59,7 @@ class LoopConfig:
     max_force_rate_n_per_s: float = 500.0
     stale_timeout_s: float = 0.1
     local_model_max_stiffness: float = 1.0e4
+    controller_args: dict = field(default_factory=dict)   # extra keywords of make_controller
     mediated: bool = True                   # network at the sim: probe_node renders MediatedContactModel
     mediated_exponent: float = 1.5
 
@@ -90,7 +91,7 @@ def run_loop(cfg: LoopConfig, sim=None) -> dict:
     back = DelayLine(delay=d, jitter=cfg.jitter * d, loss=cfg.loss, seed=cfg.seed + 1)
     dev = HandDevice(cfg.device, x=motion.device(0.0))
     ctl = make_controller(cfg.controller, h, mass_kg=cfg.device.mass_kg,
-                          damping_n_s_per_m=cfg.device.viscous_n_s_per_m)
+                          damping_n_s_per_m=cfg.device.viscous_n_s_per_m, **cfg.controller_args)
     if cfg.network_at == "sim" and cfg.mediated:
         model = MediatedContactModel(exponent=cfg.mediated_exponent)
     else:

@@ -94,15 +94,23 @@ class EnergyFollowingController:
         α ≤ α_max,     f_out = f − α·v                                              (N·s/m, N)
 
     (v_c a velocity floor, so that a hand at rest is not met with an unbounded damper; Δα_max
-    bounds the force step α makes). When the reference fails — the hand withdraws faster than
-    the deficit was dissipated — the plain TDPA law of :class:`PassivityController` takes over
-    for the sample whose E would go below zero (passivity first). The damping is therefore
-    continuous in time except where it prevents E < 0; it acts where a delay makes the port
-    active, ahead of the withdrawal, and not at all on a passive port (E ≥ E_ref throughout).
+    bounds the force step a change of α makes: 0.5 N·s/m × 0.12 m/s, the stroke's speed, is
+    0.06 N). When the reference fails — the hand withdraws faster than the deficit was
+    dissipated — the plain TDPA law of :class:`PassivityController` takes over for the sample
+    whose E would go below −``e_slack``: the port may give back at most ``e_slack`` (J, 2 mJ by
+    default: about what the bench press stores in sphere_fem, 0.4·F·δ = 1.8 mJ at 1.29 N and
+    3.5 mm) more than it absorbed, ever —
+    a bounded energy injection instead of TDPA's E ≥ 0 at every sample, which is what makes
+    TDPA switch α between 0 and its maximum at a slightly active port (a one-tick-late
+    rendering, a model update). The damping is therefore continuous in time except where it
+    keeps that bound; it acts where a delay makes the port active, ahead of the withdrawal, and
+    not at all on a passive port (E ≥ E_ref throughout). ``ref_scale`` scales E_ref (0: no
+    reference, the smooth law alone).
     """
 
     def __init__(self, dt: float, alpha_max: float = math.inf, enabled: bool = True, tau: float = 0.05,
-                 v_c: float = 0.01, dalpha_max: float = 2.0, k_floor: float = 100.0, k_max: float = 2.0e4):
+                 v_c: float = 0.01, dalpha_max: float = 0.5, k_floor: float = 300.0, k_max: float = 2.0e4,
+                 ref_scale: float = 1.0, e_slack: float = 0.002):
         if not (math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt: got {dt!r}; allowed: a finite number > 0 s")
         if not (alpha_max > 0):
@@ -113,6 +121,8 @@ class EnergyFollowingController:
         self.dt, self.alpha_max, self.enabled = float(dt), float(alpha_max), bool(enabled)
         self.tau, self.v_c, self.dalpha_max = float(tau), float(v_c), float(dalpha_max)
         self.k_floor, self.k_max = float(k_floor), float(k_max)
+        self.ref_scale = float(ref_scale)
+        self.e_slack = float(e_slack)
         self.reset()
 
     def reset(self) -> None:
@@ -138,7 +148,7 @@ class EnergyFollowingController:
                 self.k_hat += 0.02 * (k - self.k_hat)
         self._f_prev = f
         fm2 = float(f @ f)
-        self.e_ref = fm2 / (2.0 * max(self.k_hat, self.k_floor))
+        self.e_ref = self.ref_scale * fm2 / (2.0 * max(self.k_hat, self.k_floor))
         v2 = float(v @ v)
         p_in = -float(f @ v) * dt                   # energy into the port this sample, before control
         alpha = 0.0
@@ -148,8 +158,8 @@ class EnergyFollowingController:
             alpha = self.alpha + min(max(target - self.alpha, -self.dalpha_max), self.dalpha_max)
             alpha = min(max(alpha, 0.0), self.alpha_max)
             e_after = self.energy + p_in + alpha * v2 * dt
-            if e_after < 0.0 and v2 > 1e-12:        # the reference failed: plain TDPA for this sample
-                alpha = min(alpha + (-e_after) / (v2 * dt), self.alpha_max)
+            if e_after < -self.e_slack and v2 > 1e-12:   # the reference failed: plain TDPA for this sample
+                alpha = min(alpha + (-self.e_slack - e_after) / (v2 * dt), self.alpha_max)
         out = f - alpha * v
         self.alpha = alpha
         p = -float(out @ v) * dt                    # energy into the port after control
@@ -169,7 +179,7 @@ CONTROLLERS = ("none", "tdpa", "tdpa_er")
 
 
 def make_controller(kind: str, dt: float, mass_kg: float = 0.045, damping_n_s_per_m: float = 0.0,
-                    alpha_max: float = 0.0):
+                    alpha_max: float = 0.0, **kw):
     """The controller named ``kind`` (one of :data:`CONTROLLERS`) for a device of ``mass_kg``
     (kg) with viscous damping ``damping_n_s_per_m`` sampled every ``dt`` s; ``alpha_max`` 0:
     mass_kg / dt (the stable limit of the device step)."""
@@ -179,5 +189,5 @@ def make_controller(kind: str, dt: float, mass_kg: float = 0.045, damping_n_s_pe
     if kind == "tdpa":
         return PassivityController(dt, alpha_max=a_max)
     if kind == "tdpa_er":
-        return EnergyFollowingController(dt, alpha_max=a_max)
+        return EnergyFollowingController(dt, alpha_max=a_max, **kw)
     raise ValueError(f"controller: got {kind!r}; allowed: one of {', '.join(CONTROLLERS)}")
