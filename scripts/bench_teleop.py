@@ -248,6 +248,122 @@ def run(delay_ms: float, passivity: bool, jitter: float, loss: float, scene: str
     return out
 
 
+ZW_YOUNG = (4.0e3, 4.0e4, 4.0e5, 4.0e6)      # Pa: sphere_fem's Young's modulus, 4 kPa – 4 MPa
+ZW_DAMPING = (0.0, 0.05, 0.5, 5.0)           # N·s/m: the device's viscous damping (0.05: virtual_device's)
+ZW_DELAYS = (0.0, 10.0, 100.0)               # ms one way
+
+
+def _zwidth_point(args):
+    """One Z-width point (ROS-free loop, deform_sim_ros.bench.teleop_loop): a 1.8 s press (the
+    1.2 s descent and 0.6 s of hold at a 4 s period) on sphere_fem with Young's modulus E, the device's
+    damping b, one-way delay D, controller on (tdpa_er) or off; the shipped layout (mediated
+    model beside the device). Stable: feel.stable (energy, ripple, steps) and the velocity RMS
+    about its 100 ms mean below STABLE_VEL_RMS over the hold."""
+    young, damping, delay, on, seconds = args
+    from dataclasses import replace
+
+    from deform_sim_ros.bench.feel import measure, sphere_depth, stable
+    from deform_sim_ros.bench.teleop_loop import LoopConfig, run_loop
+    from deform_sim_ros.core.haptic_device import DeviceParams
+    from deform_sim_ros.core.scene import resolve_scene_path, scene_from_dict, yaml_load
+    from deform_sim_ros.core.simulation import Simulation
+
+    d = yaml_load(resolve_scene_path("sphere_fem").read_text())
+    d["model"]["young"] = float(young)
+    sim = _zwidth_point.sims.get(young) if hasattr(_zwidth_point, "sims") else None
+    if sim is None:
+        _zwidth_point.sims = {young: Simulation(scene_from_dict(d))}
+        sim = _zwidth_point.sims[young]
+    cfg = LoopConfig(scene=sim.scene, motion="press", seconds=seconds, delay_ms=delay,
+                     controller="tdpa_er" if on else "none", network_at="sim",
+                     device=replace(DeviceParams(), viscous_n_s_per_m=float(damping)))
+    out = run_loop(cfg, sim=sim)
+    tr, m = out["trace"], out["motion"]
+    depth = sphere_depth(tr[:, 4:7], m.center, m.radius, m.probe_radius)
+    fe = measure(tr[:, 0], tr[:, 13:16], depth, sphere_depth(tr[:, 1:4], m.center, m.radius, m.probe_radius),
+                 np.zeros(len(tr)), tr[:, 16], f_max=3.3)
+    hold = (tr[:, 0] > 1.3) & (tr[:, 0] < seconds)
+    v = np.diff(tr[:, 4:7], axis=0) * 1000.0
+    k = 100
+    sm = np.stack([np.convolve(v[:, i], np.ones(k) / k, mode="same") for i in range(3)], axis=1)
+    hv = hold[1:] & (np.arange(len(v)) < len(v) - k)
+    vel_rms = float(np.sqrt(np.mean(np.sum((v[hv] - sm[hv]) ** 2, axis=1))))
+    f_hold = float(np.mean(np.linalg.norm(tr[hold, 13:16], axis=1)))
+    d_hold = float(np.mean(depth[hold]))
+    return {"young_pa": young, "device_damping_n_s_per_m": damping, "delay_ms": delay, "controller": on,
+            "stable": bool(stable(fe) and vel_rms < STABLE_VEL_RMS), "ripple_rel": fe.ripple_rel,
+            "max_step_n": fe.max_step_n, "energy_min_j": fe.energy_min_j, "vel_rms_mps": vel_rms,
+            "hold_force_n": f_hold, "hold_depth_m": d_hold,
+            # F ∝ δ^1.5 (Hertz; sphere_fem's curve): dF/dδ = 1.5 F/δ at the hold
+            "stiffness_n_per_mm": 1.5 * f_hold / d_hold * 1e-3 if d_hold > 0 else None}
+
+
+def zwidth(json_out: Path | None, plot_out: Path | None, young=ZW_YOUNG, damping=ZW_DAMPING, delays=ZW_DELAYS,
+           seconds=1.8, workers: int = 2) -> list:
+    """The Z-width sweep (Colgate & Brown 1994): every (E, b, D, on/off), ``workers`` processes,
+    one per Young's modulus at a time (each builds its simulation once)."""
+    import multiprocessing as mp
+    pts = [(e, b, d, on, seconds) for e in sorted(young, reverse=True) for b in damping for d in delays
+           for on in (True, False)]                 # the stiffest (slowest: substeps) first
+    with mp.get_context("fork").Pool(workers, maxtasksperchild=None) as pool:
+        res = []
+        for r in pool.imap(_zwidth_point, pts, chunksize=len(damping) * len(delays) * 2):
+            res.append(r)
+            print(json.dumps(r), flush=True)
+    if json_out:
+        Path(json_out).write_text(json.dumps(res, indent=1) + "\n")
+    if plot_out:
+        zwidth_plot(res, Path(plot_out))
+    return res
+
+
+def zwidth_plot(res: list, out: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    delays = sorted({r["delay_ms"] for r in res})
+    damp = sorted({r["device_damping_n_s_per_m"] for r in res})
+    young = sorted({r["young_pa"] for r in res})
+    kk = {}                                   # rendered stiffness per E: from its stable runs at 0 ms
+    for e in young:
+        ks = [r["stiffness_n_per_mm"] for r in res if r["young_pa"] == e and r["stable"] and r["delay_ms"] == 0
+              and r["stiffness_n_per_mm"]]
+        kk[e] = float(np.median(ks)) if ks else None
+    fig, axes = plt.subplots(1, len(delays), figsize=(4.4 * len(delays), 3.8), sharey=True, squeeze=False)
+    yb = {b: i for i, b in enumerate(damp)}
+    for j, d in enumerate(delays):
+        ax = axes[0, j]
+        for on, dx, col in ((True, -0.1, "C0"), (False, 0.1, "C3")):
+            for r in res:
+                if r["delay_ms"] != d or r["controller"] != on:
+                    continue
+                x = young.index(r["young_pa"]) + dx
+                y = yb[r["device_damping_n_s_per_m"]]
+                ax.scatter([x], [y], marker="o" if r["stable"] else "x", s=60, color=col,
+                           facecolors=col if r["stable"] else None)
+        ax.set_xticks(range(len(young)))
+        ax.set_xticklabels([f"{e / 1e3:g} kPa\n{kk[e]:.2g} N/mm" if kk[e] else f"{e / 1e3:g} kPa" for e in young],
+                           fontsize=7)
+        ax.set_yticks(range(len(damp)))
+        ax.set_yticklabels([f"{b:g}" for b in damp])
+        ax.set_title(f"one-way delay {d:g} ms", fontsize=9)
+        ax.set_xlabel("Young's modulus / rendered stiffness at the hold")
+        ax.grid(alpha=0.3)
+    axes[0, 0].set_ylabel("device damping b (N·s/m)")
+    axes[0, 0].scatter([], [], marker="o", color="C0", label="tdpa_er on: stable")
+    axes[0, 0].scatter([], [], marker="x", color="C0", label="tdpa_er on: unstable")
+    axes[0, 0].scatter([], [], marker="o", color="C3", label="off: stable")
+    axes[0, 0].scatter([], [], marker="x", color="C3", label="off: unstable")
+    axes[0, 0].legend(fontsize=6, loc="upper left")
+    fig.suptitle("Z-width, sphere_fem pressed by the hand model (k_h 200 N/m, b_h 4 N·s/m), mediated model "
+                 "beside the device (ROS-free loop)", fontsize=9)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=90)
+    print(f"wrote {out}")
+
+
 def plot(results: list, out: Path) -> None:
     """Force at the device and the observer's energy over time, with and without the controller,
     one column per delay (from the runs' traces)."""
@@ -287,7 +403,11 @@ def plot(results: list, out: Path) -> None:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--delay-ms", required=True,
+    ap.add_argument("--zwidth", action="store_true",
+                    help="the Z-width sweep (ROS-free loop): Young's modulus × device damping × 0/10/100 ms, "
+                         "controller on and off; --json and --plot")
+    ap.add_argument("--workers", type=int, default=2, help="--zwidth: processes")
+    ap.add_argument("--delay-ms", default=None,
                     help="one-way delay of each line, ms (comma-separated for a sweep, with --plot)")
     ap.add_argument("--jitter", type=float, default=0.2, help="jitter standard deviation / delay (default 0.2)")
     ap.add_argument("--loss", type=float, default=0.01, help="loss probability per message (default 0.01)")
@@ -307,6 +427,11 @@ def main(argv=None):
                     help="run every delay with and without the controller, keep the traces and plot force "
                          "and energy to this PNG")
     a = ap.parse_args(argv)
+    if a.zwidth:
+        zwidth(a.json, a.plot, workers=a.workers)
+        return
+    if a.delay_ms is None:
+        ap.error("--delay-ms is required (or --zwidth)")
     motion = a.motion or ("push_flag" if a.scene.startswith("flag") else "press")
     delays = [float(x) for x in str(a.delay_ms).split(",")]
     if a.plot is None:

@@ -152,6 +152,11 @@ def main(argv=None):
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--table", type=Path, default=None)
     ap.add_argument("--plot", type=Path, default=None)
+    ap.add_argument("--trace-dir", type=Path, default=None,
+                    help="keep the runs' traces here (.npy; default: a temporary folder); the plot reads every "
+                         "trace there, so a sweep of some controllers can be plotted with the others")
+    ap.add_argument("--update", action="store_true",
+                    help="merge into --json: keep its results of the controllers not run now")
     a = ap.parse_args(argv)
     delays = [float(x) for x in a.delays.split(",")]
     motions = a.motions.split(",")
@@ -161,7 +166,8 @@ def main(argv=None):
     curves = sphere_curves("sphere_fem")           # once per sweep, from the core
     sim = Simulation("sphere_fem") if a.loop == "rosfree" else None
     import tempfile
-    trace_dir = Path(tempfile.mkdtemp(prefix="sweep_teleop_"))
+    trace_dir = a.trace_dir or Path(tempfile.mkdtemp(prefix="sweep_teleop_"))
+    trace_dir.mkdir(parents=True, exist_ok=True)
     results, traces = [], {}
     for c in ctls:
         for d in delays:
@@ -173,11 +179,17 @@ def main(argv=None):
                     r, tr = run_ros(c, d, mo, a.seconds, trace_dir)
                 results.append(r)
                 if tr is not None:
-                    traces[(c, d, mo)] = tr
+                    np.save(trace_dir / f"{c}_{d:g}_{mo}.npy", tr)
                 print(json.dumps({k: r.get(k) for k in ("controller", "delay_ms", "motion", "stable", "ripple_rel",
                                                           "max_step_n", "transparency_rel", "pop_through_s",
                                                           "energy_min_j", "valid")}),
                       f"{time.perf_counter() - t0:.1f} s", flush=True)
+    if a.update and a.json and a.json.is_file():
+        results = [r for r in json.loads(a.json.read_text()) if r["controller"] not in ctls] + results
+    ctls = [c for c in LABELS if any(r["controller"] == c for r in results)]
+    for f in trace_dir.glob("*.npy"):
+        c, d, mo = f.stem.split("_", 2) if not f.stem.startswith("tdpa_er") else ("tdpa_er", *f.stem[8:].split("_", 1))
+        traces[(c, float(d), mo)] = np.load(f)
     t = table(results, ctls)
     print(t)
     if a.json:

@@ -91,13 +91,15 @@ class EnergyFollowingController:
     D = E_ref − E ahead of the unloading, spread over ``tau`` seconds,
 
         α*(n) = D / (tau · (|v|² + v_c²)),    α(n) = α(n−1) + clip(α* − α(n−1), ±Δα_max),
-        α ≤ α_max,     f_out = f − α·v                                              (N·s/m, N)
+        α ≤ α_s,       f_out = f − α·v                                              (N·s/m, N)
 
     (v_c a velocity floor, so that a hand at rest is not met with an unbounded damper; Δα_max
     bounds the force step a change of α makes: 0.5 N·s/m × 0.12 m/s, the stroke's speed, is
-    0.06 N). When the reference fails — the hand withdraws faster than the deficit was
+    0.06 N; α_s = ``alpha_smooth_max``, 10 N·s/m, bounds the step a sudden change of the
+    hand's velocity makes through the damper: 10 N·s/m × 9 mm/s in one tick, a stroke starting
+    to slide, is 0.09 N). When the reference fails — the hand withdraws faster than the deficit was
     dissipated — the plain TDPA law of :class:`PassivityController` takes over for the sample
-    whose E would go below −``e_slack``: the port may give back at most ``e_slack`` (J, 2 mJ by
+    whose E would go below −``e_slack`` (up to ``alpha_max``): the port may give back at most ``e_slack`` (J, 2 mJ by
     default: about what the bench press stores in sphere_fem, 0.4·F·δ = 1.8 mJ at 1.29 N and
     3.5 mm) more than it absorbed, ever —
     a bounded energy injection instead of TDPA's E ≥ 0 at every sample, which is what makes
@@ -110,7 +112,7 @@ class EnergyFollowingController:
 
     def __init__(self, dt: float, alpha_max: float = math.inf, enabled: bool = True, tau: float = 0.05,
                  v_c: float = 0.01, dalpha_max: float = 0.5, k_floor: float = 300.0, k_max: float = 2.0e4,
-                 ref_scale: float = 1.0, e_slack: float = 0.002):
+                 ref_scale: float = 1.0, e_slack: float = 0.002, alpha_smooth_max: float = 10.0):
         if not (math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt: got {dt!r}; allowed: a finite number > 0 s")
         if not (alpha_max > 0):
@@ -123,6 +125,7 @@ class EnergyFollowingController:
         self.k_floor, self.k_max = float(k_floor), float(k_max)
         self.ref_scale = float(ref_scale)
         self.e_slack = float(e_slack)
+        self.alpha_smooth_max = float(alpha_smooth_max)
         self.reset()
 
     def reset(self) -> None:
@@ -154,9 +157,10 @@ class EnergyFollowingController:
         alpha = 0.0
         if self.enabled:
             deficit = self.e_ref - (self.energy + p_in)
-            target = min(max(deficit, 0.0) / (self.tau * (v2 + self.v_c ** 2)), self.alpha_max)
+            a_cap = min(self.alpha_smooth_max, self.alpha_max)
+            target = min(max(deficit, 0.0) / (self.tau * (v2 + self.v_c ** 2)), a_cap)
             alpha = self.alpha + min(max(target - self.alpha, -self.dalpha_max), self.dalpha_max)
-            alpha = min(max(alpha, 0.0), self.alpha_max)
+            alpha = min(max(alpha, 0.0), max(a_cap, self.alpha - self.dalpha_max))
             e_after = self.energy + p_in + alpha * v2 * dt
             if e_after < -self.e_slack and v2 > 1e-12:   # the reference failed: plain TDPA for this sample
                 alpha = min(alpha + (-self.e_slack - e_after) / (v2 * dt), self.alpha_max)
