@@ -249,7 +249,7 @@ def run(delay_ms: float, passivity: bool, jitter: float, loss: float, scene: str
 
 
 ZW_YOUNG = (4.0e3, 4.0e4, 4.0e5, 4.0e6)      # Pa: sphere_fem's Young's modulus, 4 kPa – 4 MPa
-ZW_DAMPING = (0.0, 0.05, 0.5, 5.0)           # N·s/m: the device's viscous damping (0.05: virtual_device's)
+ZW_DAMPING = (0.05, 5.0)                     # N·s/m: the device's viscous damping (0.05: virtual_device's)
 ZW_DELAYS = (0.0, 10.0, 100.0)               # ms one way
 
 

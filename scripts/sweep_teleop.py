@@ -163,11 +163,17 @@ def main(argv=None):
     ctls = a.controllers.split(",")
     from deform_sim_ros.bench.feel import sphere_curves
     from deform_sim_ros.core.simulation import Simulation
-    curves = sphere_curves("sphere_fem")           # once per sweep, from the core
-    sim = Simulation("sphere_fem") if a.loop == "rosfree" else None
     import tempfile
     trace_dir = a.trace_dir or Path(tempfile.mkdtemp(prefix="sweep_teleop_"))
     trace_dir.mkdir(parents=True, exist_ok=True)
+    cache = trace_dir / "quasi_static_curves.json"     # once per trace folder, from the core
+    if cache.is_file():
+        curves = [(c["angle"], np.array(c["depth_m"]), np.array(c["force_n"])) for c in json.loads(cache.read_text())]
+    else:
+        curves = sphere_curves("sphere_fem")
+        cache.write_text(json.dumps([{"angle": a_, "depth_m": list(map(float, d_)), "force_n": list(map(float, f_))}
+                                     for a_, d_, f_ in curves]))
+    sim = Simulation("sphere_fem") if a.loop == "rosfree" else None
     results, traces = [], {}
     for c in ctls:
         for d in delays:
