@@ -98,10 +98,11 @@ class EnergyFollowingController:
     0.06 N; α_s = ``alpha_smooth_max``, 10 N·s/m, bounds the step a sudden change of the
     hand's velocity makes through the damper: 10 N·s/m × 9 mm/s in one tick, a stroke starting
     to slide, is 0.09 N). When the reference fails — the hand withdraws faster than the deficit was
-    dissipated — the plain TDPA law of :class:`PassivityController` takes over for the sample
-    whose E would go below −``e_slack`` (up to ``alpha_max``): the port may give back at most ``e_slack`` (J, 2 mJ by
+    dissipated — the TDPA law of :class:`PassivityController` takes over where E would go
+    below −``e_slack``, its α raised by at most ``dalpha_hard`` (5 N·s/m) per sample up to
+    ``alpha_max`` (TDPA's one-sample jump to 45 N·s/m is a 0.7 N kick at 1.5 cm/s): the port may give back at most ``e_slack`` (J, 2 mJ by
     default: about what the bench press stores in sphere_fem, 0.4·F·δ = 1.8 mJ at 1.29 N and
-    3.5 mm) more than it absorbed, ever —
+    3.5 mm) more than it absorbed, plus what the rate limit defers —
     a bounded energy injection instead of TDPA's E ≥ 0 at every sample, which is what makes
     TDPA switch α between 0 and its maximum at a slightly active port (a one-tick-late
     rendering, a model update). The damping is therefore continuous in time except where it
@@ -112,7 +113,8 @@ class EnergyFollowingController:
 
     def __init__(self, dt: float, alpha_max: float = math.inf, enabled: bool = True, tau: float = 0.05,
                  v_c: float = 0.01, dalpha_max: float = 0.5, k_floor: float = 300.0, k_max: float = 2.0e4,
-                 ref_scale: float = 1.0, e_slack: float = 0.002, alpha_smooth_max: float = 10.0):
+                 ref_scale: float = 1.0, e_slack: float = 0.002, alpha_smooth_max: float = 10.0,
+                 dalpha_hard: float = 5.0):
         if not (math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt: got {dt!r}; allowed: a finite number > 0 s")
         if not (alpha_max > 0):
@@ -126,6 +128,7 @@ class EnergyFollowingController:
         self.ref_scale = float(ref_scale)
         self.e_slack = float(e_slack)
         self.alpha_smooth_max = float(alpha_smooth_max)
+        self.dalpha_hard = float(dalpha_hard)
         self.reset()
 
     def reset(self) -> None:
@@ -162,8 +165,8 @@ class EnergyFollowingController:
             alpha = self.alpha + min(max(target - self.alpha, -self.dalpha_max), self.dalpha_max)
             alpha = min(max(alpha, 0.0), max(a_cap, self.alpha - self.dalpha_max))
             e_after = self.energy + p_in + alpha * v2 * dt
-            if e_after < -self.e_slack and v2 > 1e-12:   # the reference failed: plain TDPA for this sample
-                alpha = min(alpha + (-self.e_slack - e_after) / (v2 * dt), self.alpha_max)
+            if e_after < -self.e_slack and v2 > 1e-12:   # the reference failed: TDPA, its α rate-limited
+                alpha = min(alpha + min((-self.e_slack - e_after) / (v2 * dt), self.dalpha_hard), self.alpha_max)
         out = f - alpha * v
         self.alpha = alpha
         p = -float(out @ v) * dt                    # energy into the port after control
