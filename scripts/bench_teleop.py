@@ -30,9 +30,10 @@ Written to ``--json``:
   core once per run (deform_sim_ros.bench.feel: its docstring defines each): ``ripple_rel``,
   ``max_step_n``, ``transparency_rel``, ``pop_through_s``, ``energy_min_j`` (the observer's
   minimum over the trace);
-- ``poses_sent`` (the device's ticks), ``poses_relayed`` (poses this process received behind the
-  channel: ``operator/pose``, or ``probe/pose`` with the network at the sim), ``poses_lost``
-  (the difference), ``start_lost_s`` (device time from its first pose to the first relayed one);
+- ``poses_sent`` (the device's ticks), ``poses_relayed`` (poses the channel released on the pose
+  line, from its counters: the device's, or probe_node's with the network at the sim),
+  ``poses_lost`` (the difference: DDS, the start and the channel's loss), ``start_lost_s``
+  (stamp of the first relayed pose this process saw minus the first sent one);
   ``valid``: the start was not lost (``start_lost_s`` ≤ the delay + 3 jitter + ``START_SLACK_S``)
   and no more was lost than the channel's ``loss`` + ``LOSS_SLACK``; an invalid run is never stable;
 - ``vel_rms_mps``: RMS of the device velocity minus its 100 ms moving average over the last 2 s
@@ -170,7 +171,7 @@ def run(delay_ms: float, passivity: bool, jitter: float, loss: float, scene: str
                      "-p", "types:=[geometry_msgs/msg/PoseStamped,geometry_msgs/msg/WrenchStamped,"
                            "std_msgs/msg/Float64MultiArray]"]
         procs.append(_start("channel", [*lines, "-p", f"delay_ms:={d}", "-p", f"jitter_ms:={jitter * d}",
-                                        "-p", f"loss:={loss}"], env, log_dir))
+                                        "-p", f"loss:={loss}", "-p", "report_s:=0.5"], env, log_dir))
         t_end = time.monotonic() + 120           # sim_node loads its scene and compiles; discovery
         while time.monotonic() < t_end and not (node.count_publishers("probe/wrench") >= 1
                                                 and node.count_publishers("probe/local_model") >= 1
@@ -188,7 +189,7 @@ def run(delay_ms: float, passivity: bool, jitter: float, loss: float, scene: str
             env, log_dir)
         procs.append(dev)
         dev.wait(timeout=seconds + 120)
-        time.sleep(min(2 * d * 1e-3 + 0.5, 2.0))   # the last poses still on the line
+        time.sleep(2 * d * 1e-3 + 1.2)         # the last poses still on the line; the channel's last report
     finally:
         for p in reversed(procs):
             _stop(p)
@@ -222,7 +223,13 @@ def run(delay_ms: float, passivity: bool, jitter: float, loss: float, scene: str
     with lock:
         sent_stamps = np.array([p[0] for p in poses])
     start_lost = (float(rel.min() - sent_stamps.min()) if len(rel) and len(sent_stamps) else float("inf"))
-    lost = sent - int(len(rel))
+    # relayed: the channel's own count for the pose line (this process's subscriptions drop
+    # messages when the machine is overloaded; the channel's counters do not)
+    pose_line = "dev/operator/pose" if network_at == "device" else "op/probe/pose"
+    reports = re.findall(re.escape(pose_line) + r": offered (\d+), lost (\d+), released (\d+)",
+                         (log_dir / "channel.log").read_text())
+    n_relayed = int(reports[-1][2]) if reports else int(len(rel))
+    lost = sent - n_relayed
     valid = bool(start_lost <= d * 1e-3 * (1 + 3 * jitter) + START_SLACK_S and sent > 0
                  and lost <= (loss + LOSS_SLACK) * sent)
     out = {"delay_ms": delay_ms, "controller": controller, "passivity": passivity, "network_at": network_at,
@@ -240,7 +247,7 @@ def run(delay_ms: float, passivity: bool, jitter: float, loss: float, scene: str
         e = tr[:, cols.index("energy_j")] if tr is not None else np.array([np.nan])
         out["energy_min_j"] = float(min(np.nanmin(e), 0.0)) if np.isfinite(e).any() else None
         feel_ok = valid
-    out.update({"poses_sent": sent, "poses_relayed": int(len(rel)), "poses_lost": lost,
+    out.update({"poses_sent": sent, "poses_relayed": n_relayed, "poses_lost": lost,
                 "start_lost_s": start_lost if np.isfinite(start_lost) else None, "valid": valid,
                 "vel_rms_mps": vel_rms, "stable": bool(feel_ok and vel_rms < STABLE_VEL_RMS), "peak_force_n": peak,
                 "poses": int(len(arr)), "velocity_from": source, "logs": str(log_dir),
