@@ -362,10 +362,11 @@ def zwidth_plot(res: list, out: Path) -> None:
     axes[0, 0].scatter([], [], marker="x", color="C0", label="tdpa_er on: unstable")
     axes[0, 0].scatter([], [], marker="o", color="C3", label="off: stable")
     axes[0, 0].scatter([], [], marker="x", color="C3", label="off: unstable")
-    axes[0, 0].legend(fontsize=6, loc="upper left")
+    h, l = axes[0, 0].get_legend_handles_labels()
+    fig.legend(h, l, fontsize=7, loc="lower center", ncol=4)
     fig.suptitle("Z-width, sphere_fem pressed by the hand model (k_h 200 N/m, b_h 4 N·s/m), mediated model "
                  "beside the device (ROS-free loop)", fontsize=9)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.07, 1, 1))
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=90)
     print(f"wrote {out}")

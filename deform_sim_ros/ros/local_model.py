@@ -175,7 +175,7 @@ class MediatedContactModel:
     """
 
     def __init__(self, exponent: float = 1.5, tau: float = 0.03, stale_s: float = 0.5,
-                 f_max: float = 50.0, depth_floor: float = 1e-3, rho_min: float = 0.01, rho_max: float = 10.0,
+                 f_max: float = 50.0, depth_floor: float = 2e-4, rho_min: float = 0.01, rho_max: float = 10.0,
                  prior_stiffness: float = 6000.0, df_max: float = 0.05):
         for name, v in (("exponent", exponent), ("tau", tau), ("stale_s", stale_s), ("f_max", f_max),
                         ("prior_stiffness", prior_stiffness), ("df_max", df_max),
