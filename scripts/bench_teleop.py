@@ -230,7 +230,8 @@ def run(delay_ms: float, passivity: bool, jitter: float, loss: float, scene: str
                          (log_dir / "channel.log").read_text())
     n_relayed = int(reports[-1][2]) if reports else int(len(rel))
     lost = sent - n_relayed
-    valid = bool(start_lost <= d * 1e-3 * (1 + 3 * jitter) + START_SLACK_S and sent > 0
+    # (< 0: this process missed the device's first poses; the loss count below still judges)
+    valid = bool(max(start_lost, 0.0) <= d * 1e-3 * (1 + 3 * jitter) + START_SLACK_S and sent > 0
                  and lost <= (loss + LOSS_SLACK) * sent)
     out = {"delay_ms": delay_ms, "controller": controller, "passivity": passivity, "network_at": network_at,
            "jitter": jitter, "loss": loss, "scene": scene, "motion": motion}
