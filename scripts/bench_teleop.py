@@ -7,7 +7,8 @@
     .venv/bin/python scripts/bench_teleop.py --delay-ms 0,10,50,100,200 --plot PNG --json FILE   # sweep, on and off
     .venv/bin/python scripts/bench_teleop.py --zwidth --json FILE --plot PNG          # Z-width (ROS-free loop)
 
-``--controller`` (default ``mmt``, the shipped configuration; docs/teleop.md compares them):
+``--controller`` (default ``mmt``, the shipped configuration, on closed bodies; ``tdpa_er`` on a
+flag, whose contact has no surface or depth to model; docs/teleop.md compares them):
 ``mmt`` puts probe_node beside the device with the mediated local model (``local_model_type:
 mediated``) and the network towards sim_node, the device's controller ``tdpa_er``; ``tdpa_er``
 and ``tdpa`` keep the network between the device and probe_node (tracking local model beside
@@ -442,11 +443,13 @@ def main(argv=None):
     if a.delay_ms is None:
         ap.error("--delay-ms is required (or --zwidth)")
     motion = a.motion or ("push_flag" if a.scene.startswith("flag") else "press")
+    # the mediated model is a closed body's (a surface and a depth); a cloth has neither
+    default_ctl = "tdpa_er" if a.scene.startswith("flag") else "mmt"
     delays = [float(x) for x in str(a.delay_ms).split(",")]
     if a.plot is None:
         if len(delays) != 1:
             ap.error("--delay-ms: one value without --plot")
-        ctl = "none" if a.no_passivity else (a.controller or "mmt")
+        ctl = "none" if a.no_passivity else (a.controller or default_ctl)
         r = run(delays[0], ctl != "none", a.jitter, a.loss, a.scene, motion, a.seconds,
                 network_at=a.network_at, controller=ctl)
         print(json.dumps(r, indent=1))
@@ -457,7 +460,7 @@ def main(argv=None):
     results = []
     for d in delays:
         for on in (True, False):
-            ctl = (a.controller or "mmt") if on else "none"
+            ctl = (a.controller or default_ctl) if on else "none"
             r = run(d, on, a.jitter, a.loss, a.scene, motion, a.seconds,
                     trace=trace_dir / f"{a.scene}_{d:g}ms_{'on' if on else 'off'}.npz", network_at=a.network_at,
                     controller=ctl)
