@@ -33,7 +33,10 @@ is published at once, stamped with the operator pose's stamp: the force for the 
 has now, one hop after it, at the device's rate whatever the physics rate; at x = x₀ it is the
 simulation's force. With ``local_model`` false, or while no local model arrives (a sim_node with
 ``publish_local_model`` false), f_d is published on every /probe/wrench instead, stamped with the
-wrench's stamp (the simulated time of the step). A watchdog at
+wrench's stamp (the simulated time of the step). ``local_model_type: mediated`` renders the
+operator side's own contact model instead (MediatedContactModel: model-mediated
+teleoperation, for a probe_node beside the device with the network towards sim_node; late
+updates drift it, never step it; docs/teleop.md). A watchdog at
 ``watchdog_rate_hz`` publishes zero force while the input is stale: no operator pose for
 ``stale_timeout_s`` (the probe then holds where it is), no wrench for ``stale_timeout_s``, or
 the clutch is disengaged. Torque is always zero (3-DOF devices).

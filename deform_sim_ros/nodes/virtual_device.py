@@ -9,7 +9,9 @@ hand modelled as a spring-damper that tracks a scripted target (the motions of o
 handle's position on ``operator/pose`` (PoseStamped, frame ``frame_id``, stamped with the node's
 clock) and moves under the latest ``operator/force_feedback`` (WrenchStamped, in ``frame_id``
 or with an empty frame id; other frames are ignored, warned once per frame id). Feedback older
-than ``feedback_timeout_s`` — or none yet — counts as zero. Topic names are relative (a
+than ``feedback_timeout_s`` — or none yet — counts as zero. With ``passivity`` the feedback
+goes through the ``controller`` (ros/passivity.py: ``tdpa_er`` by default, ``tdpa``) before the
+motors; its observer runs either way. Topic names are relative (a
 namespace moves them). After ``duration_s`` (0 = forever) the node exits 0, as on SIGINT.
 """
 from __future__ import annotations
