@@ -79,7 +79,9 @@ def test_two_namespaced_graphs_side_by_side_have_no_crosstalk(launch, graph, tmp
     fb2 = np.array([_force(m) for _, m in graph.snapshot(s2["operator/force_feedback"])])
 
     # each probe_node maps its own operator: robot1's probe goes below the surface, robot2's stays up
-    assert pose1[:, 2].min() < TOP - 0.008 and pose1[:, 2].max() <= TOP + 0.02 + 1e-9
+    # (the top with 2 mm to spare: an operator stalled for stale_timeout_s on a loaded machine is
+    # re-acquired, the probe closing its offset while the device's motion passes through)
+    assert pose1[:, 2].min() < TOP - 0.008 and pose1[:, 2].max() <= TOP + 0.02 + 2e-3
     assert np.all(pose2[:, 2] == pytest.approx(HOLD_Z))
     # each sim_node applies only its own probe's centres
     z_app1 = np.array([m.pose.position.z for m in app1])

@@ -224,10 +224,10 @@ def test_teleports_wrong_frames_and_bad_quaternions_never_reach_the_probe(launch
     assert max(abs(m.pose.position.x) for _, m in before) == 0.0
     assert all(abs(math.sqrt(m.pose.orientation.x ** 2 + m.pose.orientation.y ** 2 + m.pose.orientation.z ** 2
                              + m.pose.orientation.w ** 2) - 1.0) < 1e-9 for _, m in before)
-    # 3. a silence of 1 s, then the device 0.1 m away and staying there: re-acquired at ≤ v_re
+    # 3. a silence of 1 s, then the device 0.1 m away and staying there: re-acquired (a gap) at ≤ v_re
     time.sleep(1.0)
     n0 = len(before)
-    rig.stream(2.0, pose_fn=lambda i: (0.1, 0.0, 0.15))
+    rig.stream(3.0, pose_fn=lambda i: (0.1, 0.0, 0.15))      # 1 s at v_re, then the critically damped tail
     time.sleep(0.2)
     after = graph.snapshot(rig.probe)[n0:]
     xs = np.array([m.pose.position.x for _, m in after])

@@ -94,7 +94,11 @@ MIN_STALE_TIMEOUT_S = 0.01       # shorter than ten 1 kHz periods: ordinary jitt
 MAX_STALE_TIMEOUT_S = 0.5        # longer, and a silent operator is pushed by a force half a second old
 SOFT_START_TAUS = 10.0           # the soft start lasts ≥ 10 reacquire_time_s: the critically damped rest
                                  # (1 + 10)·e^{−10} = 5·10⁻⁴ of the offset (simulation's proxy, same τ)
-SOFT_START_MAX_EXTRA_S = 1.0     # and ends ≤ 1 s later even off target (a contact whose own force steps)
+SOFT_START_QUIET_S = 0.1         # ... and until the feedback has been on target for 0.1 s (a simulation that
+                                 # lags under load holds its force, then steps: on target is not enough)
+SOFT_START_FRESH_S = 0.02        # ... counting only while the simulation answers (its last message ≤ 20 ms old)
+MIN_TICK_S = 1e-3                # one 1 kHz device tick
+SOFT_START_MAX_EXTRA_S = 2.0     # it ends ≤ 2 s later even off target (a contact whose own force steps)
 
 SPEC = [
     P.Param("scale", 1.0, "world metres per device metre", "", low=0.0, high=100.0, low_open=True),
@@ -184,6 +188,7 @@ class ProbeNode(Node):
         self._reacquire_from: tuple[float, float, float] | None = None   # set by a mapping change
         self._soft = False              # soft start of the force (reacquire_force_rate_n_per_s) on
         self._soft_until = 0.0
+        self._soft_quiet: float | None = None   # since when the soft-started feedback is on target
         self._pose_ts = self._pose_t = 0.0      # stamp and receive time of the previous pose
         self._stamp_base: int | None = None
         self.shaper = ForceShaper(p.force_scale, p.max_force_n, p.max_force_rate_n_per_s)
@@ -309,6 +314,7 @@ class ProbeNode(Node):
             self._pose_ts, self._pose_t = ts, now
             if reason is not None or start is not None:     # the force comes in softly too
                 self._soft, self._soft_until = True, now + SOFT_START_TAUS * self.p.reacquire_time_s
+                self._soft_quiet = None
             if start is not None:
                 self.reacq.start(start, pd, now, ts)
             pw = self._p_out = self.reacq.follow(pd, now, ts)
@@ -329,11 +335,20 @@ class ProbeNode(Node):
         ends once the re-acquisition is over, its minimum time has passed and the output is on
         target (so that the normal rate limit never takes over from a lagging output)."""
         soft = self._soft
+        if soft and dt is None:
+            dt = MIN_TICK_S             # a feedback on probe/wrench counts as one device tick while soft
         f = self.shaper.shape(self.map.force_to_device_xyz(fw), now, dt,
                               self.p.reacquire_force_rate_n_per_s if soft else None)
-        if soft and now >= self._soft_until and not self.reacq.active and (
-                self.shaper.lag == 0.0 or now >= self._soft_until + SOFT_START_MAX_EXTRA_S):
-            self._soft = False          # on target, or a contact whose own force keeps stepping
+        if soft:
+            last = self._last_model_rx if self._last_model_rx is not None else self._last_wrench_rx
+            if self.shaper.lag > 0.0 or last is None or now - last > SOFT_START_FRESH_S:
+                self._soft_quiet = None     # off target, or the simulation is not answering: not quiet
+            elif self._soft_quiet is None:
+                self._soft_quiet = now
+            if now >= self._soft_until and not self.reacq.active and (
+                    (self._soft_quiet is not None and now - self._soft_quiet >= SOFT_START_QUIET_S)
+                    or now >= self._soft_until + SOFT_START_MAX_EXTRA_S):
+                self._soft = False      # on target for a while, or a contact whose own force keeps stepping
         return f
 
     def _sim_probe(self):
