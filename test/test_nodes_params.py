@@ -149,9 +149,9 @@ def test_operator_demo_does_not_move_before_the_loop_closes_and_fails_after_star
     assert p.wait(timeout=120) == EXIT_LOOP_NOT_CLOSED, p.text()
     text = p.text()
     waiting = [ln for ln in text.splitlines() if "waiting for the loop to close" in ln]
-    assert len(waiting) == 1 and "operator/force_feedback" in waiting[0], text
+    assert len(waiting) == 1 and "/operator/force_feedback" in waiting[0], text
     fatal = [ln for ln in text.splitlines() if "did not close within start_timeout_s = 3 s" in ln]
-    assert fatal and "a publisher of operator/force_feedback" in fatal[0], text
+    assert fatal and "a publisher of /operator/force_feedback" in fatal[0], text
     assert len(poses) == 0 and "script done" not in text                  # nothing moved
 
 

@@ -39,6 +39,10 @@ class LoopGate:
     def __init__(self, node, pose_pub, feedback_topic: str, timeout_s: float, on_closed: Callable[[], None],
                  first_feedback: Callable[[], bool]):
         self.node, self.pub, self.topic = node, pose_pub, feedback_topic
+        try:                                # the absolute name in messages, as the publisher's
+            self.topic_name = node.resolve_topic_name(feedback_topic)
+        except Exception:  # noqa: BLE001 - an rclpy without it: the relative name
+            self.topic_name = feedback_topic
         self.timeout_s = float(timeout_s)
         self.on_closed = on_closed
         self.first_feedback = first_feedback
@@ -54,9 +58,9 @@ class LoopGate:
         if self.pub.get_subscription_count() == 0:
             out.append(f"a subscriber of {pose_topic}")
         if self.node.count_publishers(self.topic) == 0:
-            out.append(f"a publisher of {self.topic}")
+            out.append(f"a publisher of {self.topic_name}")
         if not self.first_feedback():
-            out.append(f"a first message on {self.topic} (probe_node sends it once sim_node's wrench arrives)")
+            out.append(f"a first message on {self.topic_name} (probe_node sends it once sim_node's wrench arrives)")
         return out
 
     def start(self) -> None:
