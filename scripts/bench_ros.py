@@ -38,7 +38,9 @@ C. Force at transport speed (issue 9's goals), in one run with the demo's load (
    /deformable/probe_applied → the /probe/wrench of that step), RMS over the press and the stroke
    / peak |F|. Then the same with a level-5 sphere (10,242 vertices; its physics is slower than
    1 kHz here): the feedback rate at the device vs the physics' real-time factor.
-   ``--json FILE`` writes table C's figures. A control: with ``BENCH_ECHO_STREAMS=3`` the echo
+   The feedback and the echo each reach one reader in this process (table B's own feedback
+   subscription is dropped during C: a second reader of the feedback only, whose callback could
+   run before the tap's). ``--json FILE`` writes table C's figures. A control: with ``BENCH_ECHO_STREAMS=3`` the echo
    node also subscribes probe_node's two other 1 kHz streams (probe/local_model, probe/wrench)
    and ignores them; that did not slow it (echo p50 0.599 / 0.558 ms with them, 0.599 / 0.822 ms
    without, alternating runs at load 1.7–3.2), so the extra streams are not what makes

@@ -11,9 +11,12 @@
 - :mod:`.teleop`     device→world pose mapping with workspace box and clutch (REP 103 frames).
 - :mod:`.feedback`   world wrench → device force: scale, saturation, rate limit.
 - :mod:`.pose_guard` rejection of non-finite poses and of jumps faster than a speed limit.
+- :mod:`.reacquire`  the probe's critically damped approach to the device (first pose, gap,
+  jump, mapping change): never a step.
+- :mod:`.loop_gate`  operators move only once their loop is closed (matched, a first feedback).
 - :mod:`.trajectories` scripted operator motions (press, stroke, push_flag).
 - :mod:`.stats`      running percentiles for diagnostics.
 
-Only :mod:`.executor`, :mod:`.params` and :mod:`.qos` import rclpy; the rest is plain numpy so it
+Only :mod:`.executor`, :mod:`.params`, :mod:`.qos` and :mod:`.loop_gate` (at a timeout) import rclpy; the rest is plain numpy so it
 is unit-tested without a ROS graph.
 """
