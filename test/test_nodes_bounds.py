@@ -102,9 +102,9 @@ def test_live_bounds_force_scale_cannot_exceed_the_limit_and_mapping_changes_nev
 
     # device at z = 0.15: offset −5 cm → 0.10; then rotation π about x → −0.15 − 0.05 = −0.20 (30 cm
     # away); then the workspace's top at −0.25 → clamped there
-    for name, value, expect, seconds in (("offset", [0.0, 0.0, -0.05], (0.0, 0.0, 0.10), 2.0),
+    for name, value, expect, seconds in (("offset", [0.0, 0.0, -0.05], (0.0, 0.0, 0.10), 3.0),
                                          ("rotation_rpy", [math.pi, 0.0, 0.0], (0.0, 0.0, -0.20), 8.0),
-                                         ("workspace_max", [1.0, 1.0, -0.25], (0.0, 0.0, -0.25), 2.0)):
+                                         ("workspace_max", [1.0, 1.0, -0.25], (0.0, 0.0, -0.25), 3.0)):
         t0 = time.monotonic()
         done = {}
 

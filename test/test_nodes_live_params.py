@@ -69,7 +69,8 @@ def _norm(m):
 
 
 def test_probe_node_force_limit_and_mapping_are_live_and_bad_values_are_refused(launch, graph):
-    p = launch("probe_node", params={"max_force_rate_n_per_s": 1.0e5})
+    p = launch("probe_node", params={"max_force_rate_n_per_s": 1.0e5,
+                                     "reacquire_force_rate_n_per_s": 1.0e5})
     pose_pub = graph.publisher("/operator/pose", PoseStamped)
     wrench_pub = graph.publisher("/probe/wrench", WrenchStamped)
     fb = graph.collect("/operator/force_feedback", WrenchStamped)
@@ -197,7 +198,8 @@ def test_sim_node_wrench_clamp_and_mesh_rate_are_live_physics_rate_is_read_only(
 
 
 def test_probe_node_guard_and_rate_limit_are_live(launch, graph):
-    p = launch("probe_node", params={"max_force_rate_n_per_s": 1.0e5})
+    p = launch("probe_node", params={"max_force_rate_n_per_s": 1.0e5,
+                                     "reacquire_force_rate_n_per_s": 1.0e5})
     pose_pub = graph.publisher("/operator/pose", PoseStamped)
     wrench_pub = graph.publisher("/probe/wrench", WrenchStamped)
     fb = graph.collect("/operator/force_feedback", WrenchStamped)
@@ -226,8 +228,11 @@ def test_probe_node_guard_and_rate_limit_are_live(launch, graph):
     assert ok, reason
     ok, reason = params.set("reacquire_hold_s", 10.0)             # no re-acquisition within the stream
     assert ok, reason
-    t = stream(1.0, speed=0.1)                                    # twice the new limit: every pose rejected
-    assert not [m for r, m in graph.snapshot(probe) if r > t + 0.1]
+    t = stream(1.0, speed=0.1)                                    # twice the new limit: every pose rejected ...
+    late = [m for r, m in graph.snapshot(probe) if r > t + 0.1]
+    # ... but the first: after the pause of the parameter calls it is a re-acquisition (issue 16), taken
+    # as the target, not in a step; its probe pose may arrive late on a loaded machine
+    assert len(late) <= 1 and all(m.pose.position.z <= 0.1 + 0.1 * 0.002 + 1e-9 for m in late), late
     ok, reason = params.set("reacquire_hold_s", 0.1)
     assert ok, reason
     ok, reason = params.set("max_speed_mps", 0.0)                 # (0, 100] m/s: refused, 0.05 stays

@@ -86,7 +86,7 @@ def _stop_cleanly(p):
 
 def test_feedback_is_saturated_rotated_and_relayed_to_driver_topics(launch, graph):
     p = launch("probe_node", params={"rotation_rpy": [0.0, 0.0, math.pi / 2], "max_force_n": 3.3,
-                                     "max_force_rate_n_per_s": 1.0e5,
+                                     "max_force_rate_n_per_s": 1.0e5, "reacquire_force_rate_n_per_s": 1.0e5,
                                      "wrench_command_topic": "/touch/wrench_cmd",
                                      "vector3_command_topic": "/touch/force_cmd"})
     rig = Rig(graph)
@@ -121,7 +121,8 @@ def test_feedback_is_saturated_rotated_and_relayed_to_driver_topics(launch, grap
 
 
 def test_stale_operator_input_drops_feedback_to_zero_and_the_probe_holds(launch, graph):
-    p = launch("probe_node", params={"stale_timeout_s": 0.1, "max_force_rate_n_per_s": 1.0e5})
+    p = launch("probe_node", params={"stale_timeout_s": 0.1, "max_force_rate_n_per_s": 1.0e5,
+                                     "reacquire_force_rate_n_per_s": 1.0e5})
     rig = Rig(graph)
     rig.connected(p)
     rig.stream(1.5, pose_fn=lambda i: (0.0, 0.0, 0.1 - 1e-6 * i), force_fn=lambda i: (0.0, 0.0, 2.0))
@@ -280,7 +281,8 @@ def test_the_stale_zero_arrives_within_the_timeout_in_every_freeze_of_sim_node(l
 
     stale = 0.1
     sim = launch("sim_node", params={"scene": "sphere", "mesh_rate_hz": 0.0})
-    p = launch("probe_node", params={"stale_timeout_s": stale, "max_force_rate_n_per_s": 1.0e4})
+    p = launch("probe_node", params={"stale_timeout_s": stale, "max_force_rate_n_per_s": 1.0e4,
+                                     "reacquire_force_rate_n_per_s": 1.0e4})
     fb = graph.collect("/operator/force_feedback", WrenchStamped)
     sim.wait_for_log("ready", 90)
     p.wait_for_log("ready", 60)

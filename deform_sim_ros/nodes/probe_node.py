@@ -321,7 +321,7 @@ class ProbeNode(Node):
             self.n["reacquired"] += self.reacq.active
             if self._rendering(now):            # force at transport speed: for this very pose, first
                 if self._stale_now(now):
-                    f = self.shaper.zero(now)
+                    f = self._zero_stale(now)
                 else:
                     fw = self.model.render_xyz(now, pw)
                     f = self._shape(fw, now, h)
@@ -350,6 +350,13 @@ class ProbeNode(Node):
                     or now >= self._soft_until + SOFT_START_MAX_EXTRA_S):
                 self._soft = False      # on target for a while, or a contact whose own force keeps stepping
         return f
+
+    def _zero_stale(self, now: float):
+        """Zero at once (stale input, clutch disengaged); the force that comes back after it
+        comes back softly, as after a re-acquisition (a simulation that stalled resumes with its
+        force where it was: from zero that was a 0.5 N step per tick at the normal rate limit)."""
+        self._soft, self._soft_until, self._soft_quiet = True, now + SOFT_START_TAUS * self.p.reacquire_time_s, None
+        return self.shaper.zero(now)
 
     def _sim_probe(self):
         """Where the simulation's probe is (the centre of its last local model), if known: a
@@ -406,11 +413,11 @@ class ProbeNode(Node):
                 self.n["bad_wrench"] += 1
                 if self._rendering(now):            # the model renders a held zero until the next one
                     self.model.update(now, False, (0.0, 0.0, 0.0), 0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
-                f = self.shaper.zero(now)
+                f = self._zero_stale(now)
             elif self._rendering(now):
                 return                          # the local model renders it at the next pose
             elif self._stale_now(now):
-                f = self.shaper.zero(now)
+                f = self._zero_stale(now)
             else:
                 f = self._shape(v[0:3], now)
             self._send_feedback((sec, nsec), f, now)
@@ -442,7 +449,7 @@ class ProbeNode(Node):
             # so that an operator's first feedback means the simulation is there (issue 16)
             if (stale and now - self._last_feedback_tx >= 1.0 / self.p.watchdog_rate_hz
                     and (self._last_wrench_rx is not None or self._last_model_rx is not None)):
-                f = self.shaper.zero(now)
+                f = self._zero_stale(now)
                 t_ns = self.get_clock().now().nanoseconds
                 self._send_feedback(cdr.split_stamp(t_ns), f, now)
 
@@ -451,7 +458,7 @@ class ProbeNode(Node):
         with self._lock:
             self.map.set_engaged(not request.data)
             if request.data:
-                self.shaper.zero(time.monotonic())
+                self._zero_stale(time.monotonic())    # and the force comes back softly on re-engaging
         response.success = True
         response.message = "clutch disengaged: probe holds" if request.data else "clutch engaged"
         self.get_logger().info(response.message)
