@@ -86,7 +86,7 @@ def _stop_cleanly(p):
 
 def test_feedback_is_saturated_rotated_and_relayed_to_driver_topics(launch, graph):
     p = launch("probe_node", params={"rotation_rpy": [0.0, 0.0, math.pi / 2], "max_force_n": 3.3,
-                                     "max_force_rate_n_per_s": 1.0e5,
+                                     "max_force_rate_n_per_s": 1.0e5, "reacquire_force_rate_n_per_s": 1.0e5,
                                      "wrench_command_topic": "/touch/wrench_cmd",
                                      "vector3_command_topic": "/touch/force_cmd"})
     rig = Rig(graph)
@@ -121,7 +121,8 @@ def test_feedback_is_saturated_rotated_and_relayed_to_driver_topics(launch, grap
 
 
 def test_stale_operator_input_drops_feedback_to_zero_and_the_probe_holds(launch, graph):
-    p = launch("probe_node", params={"stale_timeout_s": 0.1, "max_force_rate_n_per_s": 1.0e5})
+    p = launch("probe_node", params={"stale_timeout_s": 0.1, "max_force_rate_n_per_s": 1.0e5,
+                                     "reacquire_force_rate_n_per_s": 1.0e5})
     rig = Rig(graph)
     rig.connected(p)
     rig.stream(1.5, pose_fn=lambda i: (0.0, 0.0, 0.1 - 1e-6 * i), force_fn=lambda i: (0.0, 0.0, 2.0))
@@ -224,10 +225,10 @@ def test_teleports_wrong_frames_and_bad_quaternions_never_reach_the_probe(launch
     assert max(abs(m.pose.position.x) for _, m in before) == 0.0
     assert all(abs(math.sqrt(m.pose.orientation.x ** 2 + m.pose.orientation.y ** 2 + m.pose.orientation.z ** 2
                              + m.pose.orientation.w ** 2) - 1.0) < 1e-9 for _, m in before)
-    # 3. a silence of 1 s, then the device 0.1 m away and staying there: re-acquired at ≤ v_re
+    # 3. a silence of 1 s, then the device 0.1 m away and staying there: re-acquired (a gap) at ≤ v_re
     time.sleep(1.0)
     n0 = len(before)
-    rig.stream(2.0, pose_fn=lambda i: (0.1, 0.0, 0.15))
+    rig.stream(3.0, pose_fn=lambda i: (0.1, 0.0, 0.15))      # 1 s at v_re, then the critically damped tail
     time.sleep(0.2)
     after = graph.snapshot(rig.probe)[n0:]
     xs = np.array([m.pose.position.x for _, m in after])
@@ -280,7 +281,8 @@ def test_the_stale_zero_arrives_within_the_timeout_in_every_freeze_of_sim_node(l
 
     stale = 0.1
     sim = launch("sim_node", params={"scene": "sphere", "mesh_rate_hz": 0.0})
-    p = launch("probe_node", params={"stale_timeout_s": stale, "max_force_rate_n_per_s": 1.0e4})
+    p = launch("probe_node", params={"stale_timeout_s": stale, "max_force_rate_n_per_s": 1.0e4,
+                                     "reacquire_force_rate_n_per_s": 1.0e4})
     fb = graph.collect("/operator/force_feedback", WrenchStamped)
     sim.wait_for_log("ready", 90)
     p.wait_for_log("ready", 60)
