@@ -1,15 +1,19 @@
-# The flag of flag.yaml (same fabric: see there) in a steady wind along +x (away from the pole):
-# quadratic drag on the velocity relative to the air, F = −C_a |v − w| (v − w) (paper eq. 8 with
-# wind). C_a = ½ ρ_air C_d A = ½ · 1.2 kg/m³ · 1.0 · 0.05² m² = 1.5e-3 kg/m per particle: the drag
-# of its patch of cloth facing the flow (C_d ≈ 1, a flat plate; an upper value for a flag flying
-# edge-on, which the isotropic model of eq. 8 cannot tell apart).
+# The flag of flag.yaml (same fabric, bending and buckling: see there) in a gusty wind along +x
+# (away from the pole), loading each face (core/aero.py): pressure ½ρC_n A (r·n)|r·n| along the
+# normal (C_n = 1.2, a flat plate, Hoerner 1965) and friction ½ρC_t A |r_t| r_t along the face,
+# r the wind relative to the face. C_t = 0.1: a flag's measured drag coefficient, 0.05–0.15 for
+# cloth flags of this aspect ratio (Hoerner, Fluid-Dynamic Drag, 1965, ch. 3 "flags"), which
+# includes the form drag of its flutter that a quasi-steady face load cannot produce by itself.
+# Gusts: 15 % turbulence intensity on each component (open terrain near the ground), time scale
+# 0.5 s (Ornstein–Uhlenbeck), seeded.
 name: flag_wind
 body: {shape: grid, rows: 8, cols: 10, spacing: 0.05, origin: [0.015, 0.0, 1.0]}
 model: {type: mass_spring, particle_mass: 3.0e-4, stiffness: 5.0e3, shear_stiffness: 56.0,
-        spring_damping: 0.02, damping: 0.2}
+        spring_damping: 0.02, damping: 0.2, bending_stiffness: 1.0e-5, compression: buckling}
 forces:
   - gravity
-  - drag: {coefficient: 1.5e-3, wind: [6.0, 1.0, 0.0]}
+  - aero: {wind: [6.0, 0.0, 0.0], density: 1.2, normal_coefficient: 1.2, friction_coefficient: 0.1,
+           gust: {intensity: 0.15, time_scale: 0.5, seed: 1}}
 constraints:
   - pin: {grid: [[0, 0], [-1, 0]]}
   - pole: {radius: 0.01, restitution: 0.3, static_friction: 0.5, kinetic_friction: 0.4}

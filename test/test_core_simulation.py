@@ -9,15 +9,19 @@ from deform_sim_ros.core.scene import METHODS
 @pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("name", ["sphere", "flag_wind"])
 def test_any_scene_runs_with_any_integrator(name, method):
-    """Every pair runs, except forward Euler on a cloth: its out-of-plane modes have geometric
-    stiffness and only c of damping, so it has no stable step below max_substeps; it is stopped
-    with that cause, before anything blows up."""
+    """Every pair runs. Forward Euler on a cloth needs h < c_m/ω_m² for modes that only c and β
+    damp (bending has no β), hundreds of substeps: it either runs with them (the cloth's buckling
+    springs build no geometric stiffness in compression) or is stopped with that cause, before
+    anything blows up."""
     sim = Simulation(load_scene(name).with_integrator(method=method))
     if sim.has_contact:
         sim.set_probe(sim.rest_positions[np.argmax(sim.rest_positions[:, 2])] + [0.0, 0.0, 0.005])
     if method == "forward_euler" and name.startswith("flag"):
-        with pytest.raises(SimulationDiverged, match="symplectic_euler"):
+        assert sim.substeps > 100
+        try:
             sim.step(100)
+        except SimulationDiverged as exc:
+            assert "symplectic_euler" in str(exc)
     else:
         sim.step(100)
     assert np.all(np.isfinite(sim.positions)) and np.all(np.isfinite(sim.probe_force))

@@ -47,3 +47,12 @@ def grid_faces(rows: int, cols: int):
 def expected_spring_count(rows: int, cols: int) -> int:
     """R(C−1) + (R−1)C + 2(R−1)(C−1)."""
     return rows * (cols - 1) + (rows - 1) * cols + 2 * (rows - 1) * (cols - 1)
+
+
+def grid_faces_other(rows: int, cols: int):
+    """The grid triangulated along its other diagonals ((r, c)–(r+1, c+1)), same order as
+    :func:`grid_faces` (bending averages both, :func:`.bending.build_bending`)."""
+    idx = np.arange(rows * cols).reshape(rows, cols)
+    a, b = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel()
+    c, d = idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
+    return np.concatenate([np.stack([a, c, d], 1), np.stack([a, d, b], 1)]).astype(np.int32)

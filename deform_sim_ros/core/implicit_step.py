@@ -35,6 +35,12 @@ Methods for Sparse Linear Systems*, alg. 9.1) warm-started from the previous ste
 when the residual ‖b − A Δv‖₂ ≤ ``rtol`` ‖b‖₂ (the criterion of scipy's ``cg``) or after ``maxit``
 iterations (counted in ``stats``).
 
+**Bending** (:mod:`.bending`, mass-spring bodies): its stiffness K_b = −Σ_e w wᵀ ⊗ I₃ is
+constant, so it adds h² Σ_e w wᵀ to A (one more stencil pass in each product, with the weights
+scaled by h once: the stencils ``b_w``) and h² K_b v₀ to b; its force is in f₀.
+**Buckling springs** (``compression: buckling``) on their plateau have no axial stiffness:
+a_s = h β, b_s = 0 there. The aero load (:mod:`.aero`) is explicit, in f₀, like drag.
+
 After the update the colliders act (:func:`.kernels.apply_colliders`) and the probe's proxy
 constraint is projected (:func:`.kernels.contact_pass`), exactly as after an explicit substep:
 the contact changes x and v, never A, so nothing is rebuilt for it.
@@ -46,8 +52,9 @@ import math
 import numpy as np
 from numba import njit
 
-from .kernels import (FAST, F_DAMP, F_MODEL, MODEL_SPRINGS, P_C, P_DMAX, P_FOUT, S_OK, apply_colliders,
-                      check_state, contact_pass, elastic_forces, point_forces, total_forces)
+from .bending import bending_add
+from .kernels import (FAST, F_DAMP, F_MODEL, MODEL_SPRINGS, P_C, P_DMAX, P_FOUT, P_TIME, S_OK, apply_colliders,
+                      check_state, contact_pass, elastic_forces, point_forces, surface_forces, total_forces)
 
 # stats[] entries
 ST_SOLVES, ST_ITERS, ST_MAXITERS, ST_UNCONVERGED = range(4)
@@ -60,6 +67,7 @@ def spring_system(x, v, f, sp_idx, sp_par, h, sysm, kv):
     ``sysm[s] = (√a_s x̂, b_s)`` and ``kv`` += h² ∂f/∂x v (N·s). A spring shorter than 1e-12 m has no direction: no force,
     S_s = 0."""
     h2 = h * h
+    buck = sp_par.shape[1] > 3
     for s in range(sp_idx.shape[0]):
         i, j = sp_idx[s, 0], sp_idx[s, 1]
         dx = x[i, 0] - x[j, 0]
@@ -75,7 +83,12 @@ def spring_system(x, v, f, sp_idx, sp_par, h, sysm, kv):
         dvy = v[i, 1] - v[j, 1]
         dvz = v[i, 2] - v[j, 2]
         inv = 1.0 / length
-        mag = -(ks * (length - l) + beta * (dvx * dx + dvy * dy + dvz * dz) * inv) * inv
+        el = ks * (length - l)
+        axial = 1.0
+        if buck and el < -sp_par[s, 3]:
+            el = -sp_par[s, 3]                               # on the buckling plateau
+            axial = 0.0
+        mag = -(el + beta * (dvx * dx + dvy * dy + dvz * dz) * inv) * inv
         f[i, 0] += mag * dx
         f[i, 1] += mag * dy
         f[i, 2] += mag * dz
@@ -86,7 +99,7 @@ def spring_system(x, v, f, sp_idx, sp_par, h, sysm, kv):
         r = 1.0 - l * inv
         if r < 0.0:
             r = 0.0
-        ke = h2 * ks * (1.0 - r)
+        ke = h2 * ks * (1.0 - r) * axial
         a = h * beta + ke
         b = h2 * ks * r
         sa = math.sqrt(a)                                # a ≥ 0: S_s = g gᵀ + b I, g = √a x̂
@@ -245,12 +258,13 @@ def pcg(springs, dv, b, ws, zero, m_idx, m_par, prm, flg, sysm, pre, md, h2, sv,
 
 
 @njit(cache=True, nogil=True, fastmath=FAST)
-def pcg_springs(dv, b, ws, sp_idx, sysm, md, inv_mass, md3, w3, mask3, rtol, maxit):
+def pcg_springs(dv, b, ws, sp_idx, sysm, b_idx, b_wh, md, inv_mass, md3, w3, mask3, rtol, maxit):
     """CG on the mass-spring system preconditioned by the mass diagonal m(1 + hc) (``w3`` its
     inverse per DOF, 0 on pinned DOF, ``mask3`` 1 on free DOF), from the warm start in ``dv``.
     The vector updates are fused into flat passes around the matrix-free product: per iteration
     one pass over the springs and three over the DOF. ``ws`` (≥3,N,3) work space (r, p, q).
-    Pinned DOF: w3 = 0 keeps p (and so Δv) at 0 there; their residual is masked out.
+    Pinned DOF: w3 = 0 keeps p (and so Δv) at 0 there; their residual is masked out. Bending
+    (``b_idx``, ``b_wh`` = h·w: zero rows without it) adds h² Σ w wᵀ p in the same product.
     Returns (iterations, converged)."""
     n3 = 3 * b.shape[0]
     bf = b.reshape(n3)
@@ -268,6 +282,7 @@ def pcg_springs(dv, b, ws, sp_idx, sysm, md, inv_mass, md3, w3, mask3, rtol, max
         return 0, True
     tol2 = rtol * rtol * bb
     spring_matvec(dv, q, sp_idx, sysm, md, inv_mass)
+    bending_add(dv, q, b_idx, b_wh, -1.0)
     rr = 0.0
     rz = 0.0
     for k in range(n3):
@@ -285,6 +300,7 @@ def pcg_springs(dv, b, ws, sp_idx, sysm, md, inv_mass, md3, w3, mask3, rtol, max
             p[k] = pk
             qf[k] = md3[k] * pk
         springs_add(pp, q, sp_idx, sysm)            # q += the springs' part of A p
+        bending_add(pp, q, b_idx, b_wh, -1.0)       # q += h² Σ w wᵀ p (bending; nothing without it)
         pq = 0.0
         for k in range(n3):                         # p is 0 on pinned DOF
             pq += p[k] * qf[k]
@@ -307,8 +323,8 @@ def pcg_springs(dv, b, ws, sp_idx, sysm, md, inv_mass, md3, w3, mask3, rtol, max
 
 
 @njit(cache=True, nogil=True)
-def step_implicit(n_steps, n_sub, h, xv, cst, X, mm, m_idx, m_par, faces, ct_v, ct_q, flist, prm, flg, scratch,
-                  iw, sysm, pre, md, sv, zero, rtol, maxit, extrap, stats):
+def step_implicit(n_steps, n_sub, h, xv, cst, X, mm, m_idx, m_par, b_idx, b_w, aero, faces, ct_v, ct_q, flist, prm,
+                  flg, scratch, iw, sysm, pre, md, sv, zero, rtol, maxit, extrap, stats, b_wh):
     """Advance ``n_steps`` steps of ``n_sub`` implicit-Euler substeps of size ``h`` (s) in place.
 
     Arguments as :func:`.kernels.step_explicit`, plus: ``iw`` (7,N,3) work space: row 0 holds Δv
@@ -318,7 +334,8 @@ def step_implicit(n_steps, n_sub, h, xv, cst, X, mm, m_idx, m_par, faces, ct_v, 
     ``sysm`` (S,4) the springs' system entries (mass-spring; else unused); ``pre`` (N,6) the
     constant block-Jacobi inverse of a linear model (unused for springs);
     ``md`` (N,) m(1 + hc) (kg); ``sv`` (N,) the symmetrizer s (linear models; 1 for springs);
-    ``zero`` (N,3) zeros (rest positions for K p); ``stats`` (ST_SIZE,) int64 counters.
+    ``zero`` (N,3) zeros (rest positions for K p); ``stats`` (ST_SIZE,) int64 counters;
+    ``b_wh`` the bending stencils' weights times h (:func:`pcg_springs`).
     Returns (status, steps completed)."""
     x = xv[0]
     v = xv[1]
@@ -353,7 +370,9 @@ def step_implicit(n_steps, n_sub, h, xv, cst, X, mm, m_idx, m_par, faces, ct_v, 
             b[:, :] = 0.0
             if springs:
                 point_forces(x, v, f, mass, prm, flg)
+                surface_forces(x, v, f, b_idx, b_w, aero, faces, prm, flg)
                 spring_system(x, v, f, m_idx, m_par, h, sysm, b)          # b = h² K v₀ so far
+                bending_add(v, b, b_idx, b_wh, 1.0)                       # b += h² K_b v₀
                 for i in range(n):
                     if inv_mass[i] == 0.0:
                         b[i, 0] = 0.0
@@ -364,7 +383,7 @@ def step_implicit(n_steps, n_sub, h, xv, cst, X, mm, m_idx, m_par, faces, ct_v, 
                         b[i, 1] += h * f[i, 1]
                         b[i, 2] += h * f[i, 2]
             else:
-                total_forces(x, v, f, X, mass, m_idx, m_par, prm, flg)
+                total_forces(x, v, f, X, mass, m_idx, m_par, b_idx, b_w, aero, faces, prm, flg)
                 stiffness_apply(v, b, zero, m_idx, m_par, prm, flg)      # b = K v₀
                 for i in range(n):
                     if inv_mass[i] == 0.0:
@@ -383,7 +402,7 @@ def step_implicit(n_steps, n_sub, h, xv, cst, X, mm, m_idx, m_par, faces, ct_v, 
                         dv[i, k] = 2.0 * d1 - dprev[i, k]
                         dprev[i, k] = d1
             if springs:
-                its, ok = pcg_springs(dv, b, ws, m_idx, sysm, md, inv_mass, md3, w3, mask3, rtol, maxit)
+                its, ok = pcg_springs(dv, b, ws, m_idx, sysm, b_idx, b_wh, md, inv_mass, md3, w3, mask3, rtol, maxit)
             else:
                 its, ok = pcg(springs, dv, b, ws, zero, m_idx, m_par, prm, flg, sysm, pre, md, h2, sv, inv_mass,
                               rtol, maxit)
@@ -401,6 +420,7 @@ def step_implicit(n_steps, n_sub, h, xv, cst, X, mm, m_idx, m_par, faces, ct_v, 
                         x[i, k] = x0[i, k] + h * vk
             apply_colliders(x, v, x0, v0, h, inv_mass, prm, flg)
             px, py, pz = contact_pass(x, v, X, inv_mass, faces, ct_v, ct_q, flist, cst, prm, flg, h)
+            prm[P_TIME] += h
             ax += px
             ay += py
             az += pz

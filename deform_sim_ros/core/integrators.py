@@ -65,6 +65,7 @@ class ImplicitEuler:
         self._md = np.zeros(n)
         self._zero = np.zeros((n, 3))
         self.stats = np.zeros(ST_SIZE, dtype=np.int64)
+        self._b_wh = np.ascontiguousarray(h * sim._b_w)      # bending weights × h (h² Σ w wᵀ in A)
         if sim._model.code == kn.MODEL_SPRINGS:
             self._sysm = np.zeros((len(sim._model.idx), 4))
             self._sv = np.ones(n)
@@ -91,7 +92,7 @@ class ImplicitEuler:
         """``n`` steps of the simulation in one compiled call. Returns (status, steps done)."""
         sim = self.sim
         return step_implicit(n, *sim._kernel_tail, self._iw, self._sysm, self._pre, self._md,
-                             self._sv, self._zero, self.rtol, self.maxit, self.extrapolate, self.stats)
+                             self._sv, self._zero, self.rtol, self.maxit, self.extrapolate, self.stats, self._b_wh)
 
 
 def _linear_preconditioner(sim, h):
@@ -153,6 +154,9 @@ class ImplicitEulerReference:
         if self._lu is not None:
             return self._K, None
         K, D = sim._springs.jacobians(x, len(x))
+        bend = sim._model.extra.get("bending")
+        if bend is not None:
+            K = K + bend.stiffness(len(x))
         return K.tocsr()[self.dof][:, self.dof], D.tocsr()[self.dof][:, self.dof]
 
     def step(self, x, v, f):
@@ -189,12 +193,14 @@ class ImplicitEulerReference:
         for s in range(n):
             acc = np.zeros(3)
             for _ in range(sim.substeps):
-                kn.total_forces(st.x, st.v, sim._f, sim._X, sim._mass, u.idx, u.par, sim._prm, sim._flg)
+                kn.total_forces(st.x, st.v, sim._f, sim._X, sim._mass, u.idx, u.par, sim._b_idx, sim._b_w, sim._aero_table,
+                                sim._faces, sim._prm, sim._flg)
                 x0, v0 = st.x.copy(), st.v.copy()
                 self.step(st.x, st.v, sim._f)
                 kn.apply_colliders(st.x, st.v, x0, v0, sim.h, sim._inv_mass, sim._prm, sim._flg)
                 acc += kn.contact_pass(st.x, st.v, sim._X, sim._inv_mass, sim._faces, sim._ct_v, sim._ct_q,
                                        sim._flist, st.contact, sim._prm, sim._flg, sim.h)
+                sim._prm[kn.P_TIME] += sim.h
             status = kn.check_state(st.x, sim._X, sim._prm[kn.P_DMAX], sim._prm)
             if status != kn.S_OK:
                 return status, s

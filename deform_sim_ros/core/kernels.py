@@ -19,6 +19,8 @@ import math
 import numpy as np
 from numba import njit
 
+from .aero import aero_forces
+from .bending import bending_add
 from .fem import fem_forces
 from .contact import C_ACTIVE, C_HAS_PROXY, C_LAST, C_LIST_N, closed_contact, open_contact
 
@@ -52,11 +54,16 @@ P_WACQ = 34        # proxy re-acquisition rate ω, 1/s
 P_DEPTH_MAX = 35   # proxy depth limit δ_max, m
 P_AMIN = 36        # least contact patch radius a_min, m
 P_BBOX = 37        # rest bounding box (lo 3, hi 3), m
-P_SIZE = 43
+P_TIME = 43        # simulation time at the start of the current substep, s (aero gusts read it)
+P_AERO_QN = 44     # aero: ½ ρ C_n, kg/m³ (core/aero.py)
+P_AERO_QT = 45     # aero: ½ ρ C_t, kg/m³
+P_AERO_W = 46      # aero: mean wind W (3), m/s
+P_GUST_DT = 49     # aero: gust table step, s
+P_SIZE = 50
 
 # --- flg indices -----------------------------------------------------------------------------
-F_MODEL, F_ROTATION, F_GRAVITY, F_DRAG, F_PROBE, F_POLE, F_FLOOR, F_CLOSED, F_DAMP = range(9)
-F_SIZE = 9
+F_MODEL, F_ROTATION, F_GRAVITY, F_DRAG, F_PROBE, F_POLE, F_FLOOR, F_CLOSED, F_DAMP, F_AERO = range(10)
+F_SIZE = 10
 
 # --- elastic model codes (flg[F_MODEL]); each model's module names its kernel ------------------
 # flg[F_ROTATION]: an FEM element's rotation, 0 none (linear), 1 polar, 2 QR (core/fem.py)
@@ -92,18 +99,30 @@ def navier_energy(x, X, nv_e, nv_p, mu, lm):
 
 @njit(cache=True, nogil=True, fastmath=FAST)
 def spring_energy(x, sp_idx, sp_par):
-    """Σ ½ k (|x1 − x2| − l)² (J)."""
+    """Σ ½ k (|x1 − x2| − l)² (J); a buckling spring (``sp_par`` with a 4th column, the buckling
+    load P) past its plateau stores P²/(2k) + P(l − L − P/k) (:mod:`.mass_spring`)."""
     e = 0.0
+    buck = sp_par.shape[1] > 3
     for s in range(sp_idx.shape[0]):
         i, j = sp_idx[s, 0], sp_idx[s, 1]
         L = math.sqrt((x[i, 0] - x[j, 0]) ** 2 + (x[i, 1] - x[j, 1]) ** 2 + (x[i, 2] - x[j, 2]) ** 2)
-        e += 0.5 * sp_par[s, 1] * (L - sp_par[s, 0]) ** 2
+        k = sp_par[s, 1]
+        dl = L - sp_par[s, 0]
+        if buck and -k * dl > sp_par[s, 3] and k > 0.0:
+            P = sp_par[s, 3]
+            e += P * P / (2.0 * k) + P * (-dl - P / k)
+        else:
+            e += 0.5 * k * dl * dl
     return e
 
 
 @njit(cache=True, nogil=True, fastmath=FAST)
 def spring_forces(x, v, f, sp_idx, sp_par):
-    """Paper eqs. 4–5 for every spring: F1 = −[k(|x|−l) + β(v_r·x)/|x|]·x/|x|, F2 = −F1."""
+    """Paper eqs. 4–5 for every spring: F1 = −[k(|x|−l) + β(v_r·x)/|x|]·x/|x|, F2 = −F1.
+
+    With a 4th column in ``sp_par`` (``compression: buckling``), the elastic part under
+    compression is capped at the spring's buckling load P: k(|x| − l) ≥ −P (Choi & Ko 2002)."""
+    buck = sp_par.shape[1] > 3
     for s in range(sp_idx.shape[0]):
         i, j = sp_idx[s, 0], sp_idx[s, 1]
         dx = x[i, 0] - x[j, 0]
@@ -115,7 +134,10 @@ def spring_forces(x, v, f, sp_idx, sp_par):
         dvx = v[i, 0] - v[j, 0]
         dvy = v[i, 1] - v[j, 1]
         dvz = v[i, 2] - v[j, 2]
-        mag = -(sp_par[s, 1] * (length - sp_par[s, 0]) + sp_par[s, 2] * (dvx * dx + dvy * dy + dvz * dz) / length) / length
+        el = sp_par[s, 1] * (length - sp_par[s, 0])
+        if buck and el < -sp_par[s, 3]:
+            el = -sp_par[s, 3]
+        mag = -(el + sp_par[s, 2] * (dvx * dx + dvy * dy + dvz * dz) / length) / length
         f[i, 0] += mag * dx
         f[i, 1] += mag * dy
         f[i, 2] += mag * dz
@@ -203,7 +225,18 @@ def point_forces(x, v, f, mass, prm, flg):
 
 
 @njit(cache=True, nogil=True)
-def total_forces(x, v, f, X, mass, m_idx, m_par, prm, flg):
+def surface_forces(x, v, f, b_idx, b_w, aero, faces, prm, flg):
+    """f += the cloth components a scene may add: bending (:mod:`.bending`; ``b_idx`` (E,4),
+    ``b_w`` (E,4), zero rows when the scene has none) and the aero load (:mod:`.aero`, when
+    ``flg[F_AERO]``; ``aero`` its gust table) at time ``prm[P_TIME]``."""
+    bending_add(x, f, b_idx, b_w, 1.0)
+    if flg[F_AERO] != 0:
+        aero_forces(x, v, f, faces, aero, prm[P_TIME], prm[P_GUST_DT], prm[P_AERO_W], prm[P_AERO_W + 1],
+                    prm[P_AERO_W + 2], prm[P_AERO_QN], prm[P_AERO_QT])
+
+
+@njit(cache=True, nogil=True)
+def total_forces(x, v, f, X, mass, m_idx, m_par, b_idx, b_w, aero, faces, prm, flg):
     """f ← Σ of the scene's force components at state (x, v) (paper eq. 6). N.
 
     The probe is not a force here: it is a constraint applied after each substep
@@ -213,6 +246,7 @@ def total_forces(x, v, f, X, mass, m_idx, m_par, prm, flg):
         spring_forces(x, v, f, m_idx, m_par)
     else:
         elastic_forces(x, f, X, m_idx, m_par, prm, flg)
+    surface_forces(x, v, f, b_idx, b_w, aero, faces, prm, flg)
 
 
 @njit(cache=True, nogil=True)
@@ -343,12 +377,14 @@ def check_state(x, X, dmax, prm):
 
 
 @njit(cache=True, nogil=True)
-def step_explicit(method, n_steps, n_sub, h, xv, cst, X, mm, m_idx, m_par, faces, ct_v, ct_q, flist, prm, flg, scratch):
+def step_explicit(method, n_steps, n_sub, h, xv, cst, X, mm, m_idx, m_par, b_idx, b_w, aero, faces, ct_v, ct_q, flist,
+                  prm, flg, scratch):
     """Advance ``n_steps`` steps of ``n_sub`` substeps of size ``h`` (s) in place.
 
     ``xv`` is (2,N,3): positions (m) and velocities (m/s); ``cst`` the contact state
     (:mod:`.contact`); ``mm`` is (2,N): masses (kg) and inverse masses (0 for pinned); m_idx,
-    m_par the elastic model's arrays; ct_v, ct_q, flist the contact's vertex, quadrature and
+    m_par the elastic model's arrays; b_idx, b_w, aero the bending stencils and the gust table
+    (:func:`surface_forces`); ct_v, ct_q, flist the contact's vertex, quadrature and
     candidate-face arrays. ``prm[P_FOUT:P_FOUT+3]`` receives the probe force averaged over the
     last step's substeps (N). ``scratch`` is (7,N,3) work space: RK4 stages in rows 0–5 (rows 0
     and 1, x₀ and v₀, hold the state at the substep start for every method: the colliders read
@@ -370,7 +406,7 @@ def step_explicit(method, n_steps, n_sub, h, xv, cst, X, mm, m_idx, m_par, faces
                 scratch[0, :, :] = x
                 scratch[1, :, :] = v
             if method == M_SYMPLECTIC:               # paper eqs. 9–11: v += a h; x += v_new h
-                total_forces(x, v, f, X, mass, m_idx, m_par, prm, flg)
+                total_forces(x, v, f, X, mass, m_idx, m_par, b_idx, b_w, aero, faces, prm, flg)
                 for i in range(n):
                     him = h * inv_mass[i]
                     v0_ = xv[1, i, 0] + him * f[i, 0]
@@ -383,7 +419,7 @@ def step_explicit(method, n_steps, n_sub, h, xv, cst, X, mm, m_idx, m_par, faces
                     xv[0, i, 1] += h * v1_
                     xv[0, i, 2] += h * v2_
             elif method == M_FORWARD:                # x += v_old h; v += a h
-                total_forces(x, v, f, X, mass, m_idx, m_par, prm, flg)
+                total_forces(x, v, f, X, mass, m_idx, m_par, b_idx, b_w, aero, faces, prm, flg)
                 for i in range(n):
                     im = inv_mass[i]
                     for k in range(3):
@@ -403,7 +439,7 @@ def step_explicit(method, n_steps, n_sub, h, xv, cst, X, mm, m_idx, m_par, faces
                 xs[:, :] = x
                 vs[:, :] = v
                 for stage in range(4):
-                    total_forces(xs, vs, f, X, mass, m_idx, m_par, prm, flg)
+                    total_forces(xs, vs, f, X, mass, m_idx, m_par, b_idx, b_w, aero, faces, prm, flg)
                     wgt = 1.0 if (stage == 0 or stage == 3) else 2.0
                     frac = 0.5 if stage < 2 else 1.0
                     for i in range(n):
@@ -422,6 +458,7 @@ def step_explicit(method, n_steps, n_sub, h, xv, cst, X, mm, m_idx, m_par, faces
                         v[i, k] = v0[i, k] + h / 6.0 * kv[i, k]
             apply_colliders(x, v, scratch[0], scratch[1], h, inv_mass, prm, flg)
             px, py, pz = contact_pass(x, v, X, inv_mass, faces, ct_v, ct_q, flist, cst, prm, flg, h)
+            prm[P_TIME] += h
             ax += px
             ay += py
             az += pz
@@ -438,7 +475,7 @@ PI_FLOOR = 1e-8   # smallest |component| of the normalised power-iteration vecto
 
 
 @njit(cache=True, nogil=True, fastmath=FAST)
-def tangent_power_iteration(x, sp_idx, sp_par, sqrt_inv_mass, z, y, iters):
+def tangent_power_iteration(x, sp_idx, sp_par, b_idx, b_w, sqrt_inv_mass, z, y, iters):
     """Warm-started power iteration for λ_max of M^-1/2 K_t(x) M^-1/2 on the free dofs (1/s²).
 
     K_t is the current tangent stiffness of the springs (paper eqs. 4–5 differentiated at x):
@@ -449,7 +486,9 @@ def tangent_power_iteration(x, sp_idx, sp_par, sqrt_inv_mass, z, y, iters):
     The product is matrix-free: u = s_i z_i − s_j z_j, w = K_s u, y_i += s_i w, y_j −= s_j w,
     with s = √(1/m) (0 for pinned particles, so their dofs drop out). The symmetric form makes
     the Rayleigh quotient zᵀy/zᵀz a lower bound of λ_max that converges quadratically in the
-    eigenvector error. ``z`` (N,3) holds the previous eigenvector estimate on entry and the new
+    eigenvector error. The bending stencils (``b_idx``, ``b_w``; none: zero rows) add their
+    constant −K_b = Σ_e w wᵀ ⊗ I₃ (:mod:`.bending`): q = Σ_a w_a s_a z_a, y_a += s_a w_a q.
+    ``z`` (N,3) holds the previous eigenvector estimate on entry and the new
     one on exit; ``y`` (N,3) is work space. Returns the Rayleigh quotient of the last iterate.
     """
     n = x.shape[0]
@@ -500,6 +539,22 @@ def tangent_power_iteration(x, sp_idx, sp_par, sqrt_inv_mass, z, y, iters):
             y[j, 0] -= sj * wx
             y[j, 1] -= sj * wy
             y[j, 2] -= sj * wz
+        for e in range(b_idx.shape[0]):
+            qx = 0.0
+            qy = 0.0
+            qz = 0.0
+            for a in range(4):
+                i = b_idx[e, a]
+                c = b_w[e, a] * sqrt_inv_mass[i]
+                qx += c * z[i, 0]
+                qy += c * z[i, 1]
+                qz += c * z[i, 2]
+            for a in range(4):
+                i = b_idx[e, a]
+                c = b_w[e, a] * sqrt_inv_mass[i]
+                y[i, 0] += c * qx
+                y[i, 1] += c * qy
+                y[i, 2] += c * qz
         zy = 0.0
         yy = 0.0
         for i in range(n):

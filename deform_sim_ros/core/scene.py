@@ -21,7 +21,8 @@ Schema (SI units; frame ``world``, z up, REP 103)::
       density: 1000.0                       # kg/m³
       thickness: 0.002                      # m, open bodies only (volume = area × thickness)
       damping: 2.0                          # c, 1/s: viscous −c·m·v (both models)
-      # mass_spring: particle_mass (kg), stiffness (N/m), shear_stiffness (N/m), spring_damping β (N·s/m)
+      # mass_spring: particle_mass (kg) or areal_density (kg/m²), stiffness (N/m), shear_stiffness (N/m),
+      #   spring_damping β (N·s/m), bending_stiffness B (N·m, core/bending.py), compression: linear | buckling
       # linear_fem / corotational_fem (closed bodies): young, poisson, density, damping, layers
       #   (icosphere: tetrahedral shells, ≥ level + 1; see core/tetmesh.py); corotational_fem:
       #   rotation polar (exact polar decomposition) | qr (Gram–Schmidt, SOFA's "large", cheaper)
@@ -32,6 +33,8 @@ Schema (SI units; frame ``world``, z up, REP 103)::
     forces:                                 # only what the scene needs
       - gravity                             # or {gravity: {g: [0, 0, -9.81]}}
       - drag: {coefficient: 0.01, wind: [6, 0, 0]}   # C_a (kg/m), wind velocity (m/s)
+      - aero: {wind: [6, 0, 0], density: 1.2, normal_coefficient: 1.2, friction_coefficient: 0.02,
+               gust: {intensity: 0.15, time_scale: 0.5, seed: 0}}   # per-face wind load (core/aero.py)
     constraints:
       - pin: {below_z: -0.08}               # or indices: [..], grid: [[r, c], ..], above_z
       - pole: {radius: 0.01, restitution: 0.5, static_friction: 0.5, kinetic_friction: 0.4,
@@ -114,6 +117,9 @@ class Model:
     layers: int | None = None    # FEM on an icosphere: tetrahedral shells (None: tetmesh's default)
     rotation: str = "polar"      # corotational_fem: element rotation, polar (exact) or qr (SOFA "large")
     reduction: "Reduction | None" = None   # navier_fd / linear_fem: reduced (modal) model (core/reduced.py)
+    bending_stiffness: float = 0.0   # mass_spring: B, N·m (flexural rigidity per width; core/bending.py)
+    compression: str = "linear"      # mass_spring: linear (eqs. 4–5) | buckling (Choi & Ko 2002 plateau)
+    areal_density: float | None = None   # mass_spring: ρ_A kg/m² (lumped by vertex area) instead of particle_mass
 
 
 @dataclass(frozen=True)
@@ -134,10 +140,24 @@ REDUCED_MODELS = ("navier_fd", "linear_fem")
 
 
 @dataclass(frozen=True)
+class Aero:
+    """``forces: [{aero: {...}}]``: the wind's load on each face (core/aero.py)."""
+
+    wind: tuple = (0.0, 0.0, 0.0)       # mean wind, m/s
+    density: float = 1.2                # ρ_air, kg/m³
+    normal_coefficient: float = 1.2     # C_n (pressure, along the normal)
+    friction_coefficient: float = 0.02  # C_t (skin friction, along the face; both sides)
+    gust_intensity: tuple = (0.0, 0.0, 0.0)   # σ_k / |wind| per component
+    gust_time_scale: float = 0.5        # T, s (OU autocorrelation exp(−|τ|/T))
+    gust_seed: int = 0
+
+
+@dataclass(frozen=True)
 class Forces:
     gravity: tuple | None = None      # m/s²
     drag: float | None = None         # C_a, kg/m
     wind: tuple = (0.0, 0.0, 0.0)     # m/s
+    aero: Aero | None = None
 
 
 @dataclass(frozen=True)
@@ -320,12 +340,23 @@ def _model(d) -> Model:
                if kind == "corotational_fem" else " (a mass-spring body is not linear)")
         raise SceneError("model.reduction", d["reduction"], f"a reduction only for a linear model: one of {list(REDUCED_MODELS)}{why}")
     if kind == "mass_spring":
-        _keys(d, "model", {"type", "particle_mass", "stiffness", "shear_stiffness", "spring_damping", "damping"})
+        _keys(d, "model", {"type", "particle_mass", "stiffness", "shear_stiffness", "spring_damping", "damping",
+                           "bending_stiffness", "compression", "areal_density"})
         k = _num(d, "stiffness", "model", required=True, lo=0, lo_open=True)
+        if ("particle_mass" in d) == ("areal_density" in d):
+            raise SceneError("model.particle_mass", d.get("particle_mass"),
+                             "exactly one of particle_mass (kg per particle) or areal_density (kg/m², lumped by vertex area)")
+        bend = _num(d, "bending_stiffness", "model", 0.0, lo=0)
+        comp = _choice(d, "compression", "model", "linear", ("linear", "buckling"))
+        if comp == "buckling" and bend == 0.0:
+            raise SceneError("model.compression", comp, "linear, or buckling with a bending_stiffness > 0 "
+                             "(the buckling load π²B/l comes from it)")
         return Model(kind, damping=damping,
-                     particle_mass=_num(d, "particle_mass", "model", required=True, lo=0, lo_open=True),
+                     particle_mass=_num(d, "particle_mass", "model", 0.0, lo=0, lo_open=True),
+                     areal_density=_num(d, "areal_density", "model", None, lo=0, lo_open=True),
                      stiffness=k, shear_stiffness=_num(d, "shear_stiffness", "model", k, lo=0),
-                     spring_damping=_num(d, "spring_damping", "model", 0.0, lo=0))
+                     spring_damping=_num(d, "spring_damping", "model", 0.0, lo=0),
+                     bending_stiffness=bend, compression=comp)
     fem = kind in ("linear_fem", "corotational_fem")
     allowed = {"type", "young", "poisson", "lame_lambda", "lame_mu", "density", "damping", "reduction"}
     _keys(d, "model", allowed | ({"layers"} if fem else {"thickness"}) | ({"rotation"} if kind == "corotational_fem" else set()))
@@ -368,7 +399,7 @@ def _forces(items) -> Forces:
         return Forces()
     if not isinstance(items, list):
         raise SceneError("forces", items, "a list of components: gravity, drag")
-    g, ca, wind = None, None, (0.0, 0.0, 0.0)
+    g, ca, wind, aero = None, None, (0.0, 0.0, 0.0), None
     for k, it in enumerate(items):
         where = f"forces[{k}]"
         name, opts = (it, {}) if isinstance(it, str) else (next(iter(it)), _mapping(next(iter(it.values())), where)) \
@@ -380,9 +411,33 @@ def _forces(items) -> Forces:
             _keys(opts, f"{where}.{name}", {"coefficient", "wind"})
             ca = _num(opts, "coefficient", f"{where}.{name}", 0.01, lo=0)
             wind = _vec(opts, "wind", f"{where}.{name}", (0.0, 0.0, 0.0))
+        elif name == "aero":
+            aero = _aero(opts, f"{where}.aero")
         else:
-            raise SceneError(where, it, "a component: 'gravity', or {drag: {coefficient, wind}}")
-    return Forces(gravity=g, drag=ca, wind=wind)
+            raise SceneError(where, it, "a component: 'gravity', {drag: {coefficient, wind}} or {aero: {wind, ...}}")
+    return Forces(gravity=g, drag=ca, wind=wind, aero=aero)
+
+
+def _aero(opts: dict, w: str) -> Aero:
+    _keys(opts, w, {"wind", "density", "normal_coefficient", "friction_coefficient", "gust"})
+    gust = _mapping(opts.get("gust"), f"{w}.gust")
+    _keys(gust, f"{w}.gust", {"intensity", "time_scale", "seed"})
+    inten = gust.get("intensity", 0.0)
+    if isinstance(inten, (int, float)) and not isinstance(inten, bool):
+        inten = [inten] * 3
+    inten = _vec({"intensity": inten}, "intensity", f"{w}.gust", (0.0, 0.0, 0.0))
+    if any(c < 0 or c > 2 for c in inten):
+        raise SceneError(f"{w}.gust.intensity", inten, "turbulence intensities σ/|U| in [0, 2] (one, or one per axis)")
+    seed = gust.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise SceneError(f"{w}.gust.seed", seed, "an integer ≥ 0")
+    return Aero(wind=_vec(opts, "wind", w, (0.0, 0.0, 0.0)),
+                density=_num(opts, "density", w, 1.2, lo=0, lo_open=True),
+                normal_coefficient=_num(opts, "normal_coefficient", w, 1.2, lo=0, hi=10),
+                friction_coefficient=_num(opts, "friction_coefficient", w, 0.02, lo=0, hi=10),
+                gust_intensity=inten,
+                gust_time_scale=_num(gust, "time_scale", f"{w}.gust", 0.5, lo=1e-3, hi=100.0),
+                gust_seed=seed)
 
 
 def _constraints(items):

@@ -117,6 +117,7 @@ class Simulation:
         self._update_kernel_tail()
         # energy-growth guard: only when nothing feeds energy in (no wind; probe still or absent)
         wind = scene.forces.drag is not None and any(w != 0.0 for w in scene.forces.wind)
+        wind = wind or (scene.forces.aero is not None and any(w != 0.0 for w in scene.forces.aero.wind))
         self._energy_guard = scene.integrator.energy_guard and not wind
         self._energy_ref = None
         self._since_energy = 0
@@ -127,7 +128,7 @@ class Simulation:
     def _update_kernel_tail(self):
         st, u = self._state, self._model
         self._kernel_tail = (self.substeps, self.h, st.xv, st.contact, self._X, self._mm, u.idx, u.par,
-                             self._faces, self._ct_v, self._ct_q, self._flist, self._prm, self._flg, self._scratch)
+                             self._b_idx, self._b_w, self._aero_table, self._faces, self._ct_v, self._ct_q, self._flist, self._prm, self._flg, self._scratch)
 
     # ------------------------------------------------------------------ build
     def _build_body(self, s: Scene) -> BodyGeometry:
@@ -179,6 +180,9 @@ class Simulation:
         self._mass.setflags(write=False)
         self._springs = u.springs
         self._navier = u.extra.get("stencil")
+        bend = u.extra.get("bending")              # cloth bending (core/bending.py), or none
+        self._b_idx = bend.idx if bend is not None else np.zeros((0, 4), dtype=np.int32)
+        self._b_w = bend.w if bend is not None else np.zeros((0, 4))
         self._K_linear = None      # linear models build K on first use (ElasticModel.stiffness is memoised)
 
     def _build_pins(self, s: Scene):
@@ -202,6 +206,16 @@ class Simulation:
             flg[kn.F_DRAG] = 1
             prm[kn.P_CA] = s.forces.drag
             prm[kn.P_WIND:kn.P_WIND + 3] = s.forces.wind
+        self._aero_table = np.zeros((2, 3))
+        if s.forces.aero is not None:              # per-face wind load (core/aero.py)
+            from .aero import gust_table
+            a = s.forces.aero
+            flg[kn.F_AERO] = 1
+            prm[kn.P_AERO_QN] = 0.5 * a.density * a.normal_coefficient
+            prm[kn.P_AERO_QT] = 0.5 * a.density * a.friction_coefficient
+            prm[kn.P_AERO_W:kn.P_AERO_W + 3] = a.wind
+            self._aero_table, prm[kn.P_GUST_DT] = gust_table(a.gust_intensity, a.gust_time_scale,
+                                                             float(np.linalg.norm(a.wind)), a.gust_seed)
         if s.model.damping > 0:
             flg[kn.F_DAMP] = 1
             prm[kn.P_C] = s.model.damping
@@ -266,6 +280,7 @@ class Simulation:
         f = np.zeros_like(x)
         if self._model.code == kn.MODEL_SPRINGS:
             kn.spring_forces(x, np.zeros_like(x), f, self._model.idx, self._model.par)
+            kn.bending_add(x, f, self._b_idx, self._b_w, 1.0)
         else:
             kn.elastic_forces(x, f, self._X, self._model.idx, self._model.par, self._prm, self._flg)
         return f
@@ -290,6 +305,9 @@ class Simulation:
         self.rate_drag = 0.0
         if s.forces.drag is not None and free.any():
             self.rate_drag = 2.0 * s.forces.drag * float(np.linalg.norm(s.forces.wind)) / float(np.min(self._mass[free]))
+        if s.forces.aero is not None:
+            from .aero import damping_rate
+            self.rate_drag += damping_rate(s.forces.aero, self.vertex_area, self._mass, free)
         self.mode_damping = s.model.damping + self.rate_spring_damping + self.rate_drag
         damping_for_bound = self.mode_damping
         r_min = 0.0
@@ -301,6 +319,15 @@ class Simulation:
                 k = self._springs.par[:, 1]
                 r_min = float(np.min(self._springs.par[k > 0, 2] / k[k > 0])) if np.any(k > 0) else 0.0
             damping_for_bound = s.model.damping + r_min * self.omega_elastic ** 2
+            bend = self._model.extra.get("bending")
+            if bend is not None and r_min > 0:
+                # bending has no β: xᵀDx/xᵀKx ≥ r_min (1 − ω_b²/ω_m²) with ω_b bending's own
+                # stiffest mode, so h < min(c/ω_b², c/ω_max² + r_min (1 − ω_b²/ω_max²))
+                wb2 = omega_max(bend.stiffness(len(self._X)), self._mass, free) ** 2
+                r_min *= max(0.0, 1.0 - wb2 / max(self.omega_elastic ** 2, 1e-300))
+                damping_for_bound = s.model.damping + r_min * self.omega_elastic ** 2
+                if wb2 > 0:
+                    damping_for_bound = min(damping_for_bound, s.model.damping * self.omega_elastic ** 2 / wb2)
         self._r_min = r_min if it.method == "forward_euler" else None
         self.omega_elastic_rest = self.omega_elastic
         self.dt_bound = dt_max(it.method, self.omega_max, damping_for_bound)
@@ -395,7 +422,8 @@ class Simulation:
         self._pi_z = np.zeros((n, 3))
         self._pi_y = np.zeros((n, 3))
         self.omega_tangent = math.sqrt(max(kn.tangent_power_iteration(
-            self._X, self._springs.idx, self._springs.par, self._sqrt_inv_mass, self._pi_z, self._pi_y, ADAPT_WARMUP), 0.0))
+            self._X, self._springs.idx, self._springs.par, self._b_idx, self._b_w, self._sqrt_inv_mass, self._pi_z,
+            self._pi_y, ADAPT_WARMUP), 0.0))
 
     def _set_adapt_every(self):
         self.adapt_every = min(max(ADAPT_WORK // self.substeps, ADAPT_EVERY[0]), ADAPT_EVERY[1])
@@ -403,7 +431,8 @@ class Simulation:
     def _adapt_substeps(self, iters: int = ADAPT_ITERS):
         """Re-estimate ω_el on the current state and re-choose the substep count (see above)."""
         it = self.scene.integrator
-        lam = kn.tangent_power_iteration(self._state.x, self._springs.idx, self._springs.par, self._sqrt_inv_mass,
+        lam = kn.tangent_power_iteration(self._state.x, self._springs.idx, self._springs.par, self._b_idx, self._b_w,
+                                         self._sqrt_inv_mass,
                                          self._pi_z, self._pi_y, iters)
         self.omega_tangent = math.sqrt(max(lam, 0.0))
         bound = self._bound_for(self.omega_tangent)
@@ -615,6 +644,7 @@ class Simulation:
 
     def _advance(self, n):
         st = self._state
+        self._prm[kn.P_TIME] = st.steps * self.dt        # the gusts' clock (core/aero.py)
         if self._implicit is None:
             status, done = kn.step_explicit(self._explicit_code, n, *self._kernel_tail)
         else:
