@@ -54,7 +54,7 @@ def test_bending_forces_are_minus_the_energy_gradient_and_the_stiffness_is_const
     x = X + rng.standard_normal(X.shape) * 0.01
     f = np.zeros_like(x)
     from deform_sim_ros.core.bending import bending_add
-    bending_add(x, f, bs.idx, bs.w, 1.0)
+    bending_add(x, f, bs.pairs, bs.vals, 1.0)
     g = np.zeros_like(x)
     eps = 1e-6
     for i in range(len(x)):
@@ -216,3 +216,19 @@ def test_the_stability_bound_at_rest_and_the_state_following_one_include_bending
     s2 = Simulation(only)
     assert s2.omega_tangent == pytest.approx(s2.omega_elastic_rest, rel=1e-3)
     assert s2.omega_elastic_rest > 10.0
+
+
+def test_a_soft_cloths_bending_is_lagged_out_of_the_implicit_matrix_and_stays_close_to_the_full_solve():
+    """(h ω_b)² ≤ 0.1: bending enters b and f₀ only (implicit_step.py); against the reference,
+    which has it in A, the difference is of order (h ω_b)² of the bending part alone."""
+    sc = _cloth("implicit_euler", n=8)
+    from dataclasses import replace
+    sc = replace(sc, model=replace(sc.model, bending_stiffness=B_FLAG))
+    a, r = Simulation(sc), Simulation(sc)
+    assert not a._implicit.bending_in_matrix and a._implicit.bending_a < 0.1
+    r._implicit = ImplicitEulerReference(r, r.h)
+    a.step(200)
+    r.step(200)
+    disp = float(np.max(np.abs(r.positions - r.rest_positions)))
+    assert disp > 0.01
+    assert float(np.max(np.abs(a.positions - r.positions))) < 1e-3 * disp

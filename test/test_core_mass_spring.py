@@ -75,8 +75,18 @@ def test_rk4_and_implicit_euler_follow_the_spring():
         assert np.max(np.abs(u - exact)) < tol * 0.01 + 1e-9, method
 
 
+def paper_flag(wind: bool = False):
+    """The paper's flag (config/flag_paper.yaml: eqs. 4–14, no bending, no buckling, drag per
+    particle); without ``wind`` its drag is left out (the still-air flag of the paper's Fig. 4)."""
+    from deform_sim_ros.core.scene import CONFIG_DIR, yaml_load
+    d = yaml_load((CONFIG_DIR / "flag_paper.yaml").read_text())
+    if not wind:
+        d["forces"] = ["gravity"]
+    return scene_from_dict(d)
+
+
 def test_the_flag_hangs_below_its_pins_and_settles():
-    sim = Simulation("flag")
+    sim = Simulation(paper_flag())
     top = sim.rest_positions[sim.pinned, 2].max()
     sim.step(8000)
     ke = sim.kinetic_energy()
@@ -90,10 +100,10 @@ def test_the_flag_hangs_below_its_pins_and_settles():
 
 
 def test_with_wind_the_flag_streams_downwind():
-    still, windy = Simulation("flag"), Simulation("flag_wind")
+    still, windy = Simulation(paper_flag()), Simulation(paper_flag(wind=True))
     still.step(4000)
     windy.step(4000)
-    wind = np.array(load_scene("flag_wind").forces.wind)
+    wind = np.array(windy.scene.forces.wind)
     free = ~windy.pinned
     d_still = (still.positions[free] - still.rest_positions[free]) @ wind / np.linalg.norm(wind)
     d_wind = (windy.positions[free] - windy.rest_positions[free]) @ wind / np.linalg.norm(wind)
@@ -241,8 +251,10 @@ def _strain_extremes(sim, seconds, every=10):
 
 
 def test_the_shipped_fabric_flag_hanging_under_gravity_stretches_no_spring_beyond_10_percent():
-    """ρ_A = 0.12 kg/m², E₂D ≈ 5 kN/m, G₂D ≈ 56 N/m (config/flag.yaml): a real flag hangs taut."""
-    sim = Simulation("flag")
+    """ρ_A = 0.12 kg/m², E₂D ≈ 5 kN/m, G₂D ≈ 56 N/m (config/flag.yaml): the paper's springs, which
+    resist compression as tension, hold it taut (the cloth of flag.yaml buckles and hangs limp:
+    test_cloth_flag.py)."""
+    sim = Simulation(paper_flag())
     hi, lo = _strain_extremes(sim, 3.0)
     assert hi <= 0.10 and lo >= -0.10
     R, C = sim.scene.body.rows, sim.scene.body.cols
@@ -251,7 +263,7 @@ def test_the_shipped_fabric_flag_hanging_under_gravity_stretches_no_spring_beyon
 
 
 def test_the_shipped_fabric_flag_in_the_wind_stays_bounded():
-    sim = Simulation("flag_wind")
+    sim = Simulation("flag_paper")
     hi, lo = _strain_extremes(sim, 3.0)
     assert hi <= 0.10 and lo >= -0.10
     assert sim.max_displacement() < 0.2

@@ -36,7 +36,11 @@ def test_the_sphere_scene_is_the_papers_level_4_mesh_with_probe_contact():
 
 def test_only_what_a_scene_lists_is_built():
     still, windy, sphere = Simulation("flag"), Simulation("flag_wind"), Simulation("sphere")
-    assert still._flg[kn.F_DRAG] == 0 and windy._flg[kn.F_DRAG] == 1
+    paper = Simulation("flag_paper")
+    assert still._flg[kn.F_DRAG] == 0 and windy._flg[kn.F_DRAG] == 0 and paper._flg[kn.F_DRAG] == 1
+    assert still._flg[kn.F_AERO] == 1 and windy._flg[kn.F_AERO] == 1 and paper._flg[kn.F_AERO] == 0
+    assert len(still._b_idx) > 0 and len(paper._b_idx) == 0 and paper._model.par.shape[1] == 3
+    assert sphere._flg[kn.F_AERO] == 0 and len(sphere._b_idx) == 0 and sphere._aero_table.shape == (2, 3)
     assert sphere._flg[kn.F_GRAVITY] == 0 and sphere._flg[kn.F_MODEL] == kn.MODEL_NAVIER and sphere._flg[kn.F_POLE] == 0
     assert sphere._springs is None and still._navier is None
     assert still._flg[kn.F_PROBE] == 0                     # no probe until one is placed

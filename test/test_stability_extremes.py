@@ -331,7 +331,8 @@ def _stiff_flag_soft_shear(**integ):
     """The shipped flag with k = 1e7 N/m and shear 10 N/m: at rest h·ω = 1.785 with 35 substeps;
     as the cloth shears under gravity its stiffest mode rises (springs rotate towards the
     diagonal), which with a bound fixed at rest passes h·ω = 2 near t = 0.11 s."""
-    d = yaml_load((CONFIG_DIR / "flag.yaml").read_text())
+    d = yaml_load((CONFIG_DIR / "flag_paper.yaml").read_text())      # the paper's springs (no buckling)
+    d["forces"] = ["gravity"]
     d["model"].update(stiffness=1.0e7, shear_stiffness=10.0, particle_mass=0.01)
     d["integrator"] = {"method": "symplectic_euler", "dt": 1e-3, **integ}
     return build(d)

@@ -21,6 +21,8 @@ energy is quadratic in x with a constant Hessian (the same for x, y, z): the for
 f_a = −w_a Σ_b w_b x_b with w = √(B/(A0+A1)) K folded per edge, and the stiffness matrix is
 −Σ_e w wᵀ ⊗ I₃. That makes it exact in the implicit step (:mod:`.implicit_step`), exact in the
 explicit stability bound at rest and cheap in the state-following one (:mod:`.simulation`).
+The kernels apply L = Σ_e w wᵀ (N×N) as row-sorted pairs (gathers only; on the 100×100 grid
+16.6 per row against 23 stencil entries per vertex, scattered).
 
 The model measures bending from the plane, so it needs a flat rest shape (a grid, a flat mesh):
 on a curved rest mesh its rest state is not an equilibrium (Bergou §5 adds a cubic term for
@@ -47,6 +49,18 @@ class BendingSet:
     idx: NDArray[np.int32]
     w: NDArray[np.float64]
     stiffness_per_width: float       # B, N·m
+    pairs: NDArray[np.int32] = None  # (P,2) row-sorted (i, j) of L = Σ_e w wᵀ (N×N, N/m), the kernels' form
+    vals: NDArray[np.float64] = None  # (P,1) L_ij
+
+    def __post_init__(self):
+        if self.pairs is None:
+            n = int(self.idx.max()) + 1 if len(self.idx) else 0
+            rows = np.repeat(self.idx, 4, axis=1).reshape(-1)
+            cols = np.tile(self.idx, (1, 4)).reshape(-1)
+            L = sp.csr_matrix(((self.w[:, :, None] * self.w[:, None, :]).reshape(-1), (rows, cols)), shape=(n, n)).tocoo()
+            order = np.lexsort((L.col, L.row))
+            object.__setattr__(self, "pairs", np.ascontiguousarray(np.stack([L.row[order], L.col[order]], 1), dtype=np.int32))
+            object.__setattr__(self, "vals", np.ascontiguousarray(L.data[order][:, None]))
 
     def energy(self, x: NDArray) -> float:
         return float(bending_energy(np.ascontiguousarray(x, dtype=np.float64), self.idx, self.w))
@@ -137,31 +151,61 @@ def bending_energy(x, b_idx, b_w):
     return e
 
 
-@njit(cache=True, nogil=True, fastmath={"nsz", "arcp", "contract", "afn", "reassoc"}, inline="always")
+@njit(cache=True, nogil=True, fastmath={"nsz", "arcp", "contract", "afn", "reassoc"})
 def bending_add(p, y, b_idx, b_w, scale):
-    """y −= scale · Σ_e w (wᵀ p) per coordinate: ``scale`` = 1 gives the bending force at
-    positions p (f += K_b p); ``scale`` = −h² adds h²(−K_b) p to the implicit system's A p."""
-    for k in range(b_idx.shape[0]):
-        i0, i1, i2, i3 = b_idx[k, 0], b_idx[k, 1], b_idx[k, 2], b_idx[k, 3]
-        w0, w1, w2, w3 = b_w[k, 0], b_w[k, 1], b_w[k, 2], b_w[k, 3]
-        sx = w0 * p[i0, 0] + w1 * p[i1, 0] + w2 * p[i2, 0] + w3 * p[i3, 0]
-        sy = w0 * p[i0, 1] + w1 * p[i1, 1] + w2 * p[i2, 1] + w3 * p[i3, 1]
-        sz = w0 * p[i0, 2] + w1 * p[i1, 2] + w2 * p[i2, 2] + w3 * p[i3, 2]
-        sx *= scale
-        sy *= scale
-        sz *= scale
-        y[i0, 0] -= w0 * sx
-        y[i0, 1] -= w0 * sy
-        y[i0, 2] -= w0 * sz
-        y[i1, 0] -= w1 * sx
-        y[i1, 1] -= w1 * sy
-        y[i1, 2] -= w1 * sz
-        y[i2, 0] -= w2 * sx
-        y[i2, 1] -= w2 * sy
-        y[i2, 2] -= w2 * sz
-        y[i3, 0] -= w3 * sx
-        y[i3, 1] -= w3 * sy
-        y[i3, 2] -= w3 * sz
+    """y_i −= scale · Σ_j L_ij p_j (each coordinate) with L = Σ_e w wᵀ in row-sorted pairs
+    (``b_idx`` (P,2) = (i, j), ``b_w`` (P,1) = L_ij; :attr:`BendingSet.pairs`): ``scale`` = 1 adds
+    the bending force at positions p (f += K_b p); ``scale`` = −1 with h²L adds h²(−K_b) p to the
+    implicit system's A p. Gathers only: each row's sum is kept in registers."""
+    n = b_idx.shape[0]
+    k = 0
+    while k < n:
+        i = b_idx[k, 0]
+        sx = 0.0
+        sy = 0.0
+        sz = 0.0
+        while k < n and b_idx[k, 0] == i:
+            j = b_idx[k, 1]
+            L = b_w[k, 0]
+            sx += L * p[j, 0]
+            sy += L * p[j, 1]
+            sz += L * p[j, 2]
+            k += 1
+        y[i, 0] -= scale * sx
+        y[i, 1] -= scale * sy
+        y[i, 2] -= scale * sz
+
+
+@njit(cache=True, nogil=True, fastmath={"nsz", "arcp", "contract", "afn", "reassoc"})
+def bending_force_and_rhs(x, v, f, b, b_idx, b_w, h2):
+    """One pass for the implicit step: f += K_b x (the force) and b += h² K_b v (its right-hand
+    side term), K_b = −L ⊗ I₃ from the pairs of :func:`bending_add`."""
+    n = b_idx.shape[0]
+    k = 0
+    while k < n:
+        i = b_idx[k, 0]
+        sx = 0.0
+        sy = 0.0
+        sz = 0.0
+        ux = 0.0
+        uy = 0.0
+        uz = 0.0
+        while k < n and b_idx[k, 0] == i:
+            j = b_idx[k, 1]
+            L = b_w[k, 0]
+            sx += L * x[j, 0]
+            sy += L * x[j, 1]
+            sz += L * x[j, 2]
+            ux += L * v[j, 0]
+            uy += L * v[j, 1]
+            uz += L * v[j, 2]
+            k += 1
+        f[i, 0] -= sx
+        f[i, 1] -= sy
+        f[i, 2] -= sz
+        b[i, 0] -= h2 * ux
+        b[i, 1] -= h2 * uy
+        b[i, 2] -= h2 * uz
 
 
 def bending_length(B: float, weight_per_area: float) -> float:

@@ -36,8 +36,14 @@ when the residual ‖b − A Δv‖₂ ≤ ``rtol`` ‖b‖₂ (the criterion of
 iterations (counted in ``stats``).
 
 **Bending** (:mod:`.bending`, mass-spring bodies): its stiffness K_b = −Σ_e w wᵀ ⊗ I₃ is
-constant, so it adds h² Σ_e w wᵀ to A (one more stencil pass in each product, with the weights
-scaled by h once: the stencils ``b_w``) and h² K_b v₀ to b; its force is in f₀.
+constant, so it adds h² K_b v₀ to b (in the pass that adds its force to f₀) and h² Σ_e w wᵀ to A
+(one more stencil pass in each product, the weights scaled by h once) — the latter only where it
+matters: with a = (h ω_b)² (ω_b bending's own stiffest mode), leaving it out of A lets a bending
+mode's amplitude fall by √(1 − a) per step, stable for a < 4/3, where backward Euler's own
+factor is 1/√(1 + a): the same first-order damping a/(2h). :class:`.integrators.ImplicitEuler`
+puts it in A when a > ``BENDING_LAG_MAX`` = 0.1 (the 100×100 cloth at B = 1e-5 N·m, h = 1 ms:
+a = 0.0067; the flag: 0.0008), so a soft cloth pays one stencil pass per step, not one per CG
+iteration.
 **Buckling springs** (``compression: buckling``) on their plateau have no axial stiffness:
 a_s = h β, b_s = 0 there. The aero load (:mod:`.aero`) is explicit, in f₀, like drag.
 
@@ -52,9 +58,9 @@ import math
 import numpy as np
 from numba import njit
 
-from .bending import bending_add
-from .kernels import (FAST, F_DAMP, F_MODEL, MODEL_SPRINGS, P_C, P_DMAX, P_FOUT, P_TIME, S_OK, apply_colliders,
-                      check_state, contact_pass, elastic_forces, point_forces, surface_forces, total_forces)
+from .bending import bending_add, bending_force_and_rhs
+from .kernels import (FAST, F_DAMP, F_MODEL, MODEL_SPRINGS, P_C, P_DMAX, P_FOUT, P_TIME, S_OK, aero_pass,
+                      apply_colliders, check_state, contact_pass, elastic_forces, point_forces, total_forces)
 
 # stats[] entries
 ST_SOLVES, ST_ITERS, ST_MAXITERS, ST_UNCONVERGED = range(4)
@@ -324,7 +330,7 @@ def pcg_springs(dv, b, ws, sp_idx, sysm, b_idx, b_wh, md, inv_mass, md3, w3, mas
 
 @njit(cache=True, nogil=True)
 def step_implicit(n_steps, n_sub, h, xv, cst, X, mm, m_idx, m_par, b_idx, b_w, aero, faces, ct_v, ct_q, flist, prm,
-                  flg, scratch, iw, sysm, pre, md, sv, zero, rtol, maxit, extrap, stats, b_wh):
+                  flg, scratch, iw, sysm, pre, md, sv, zero, rtol, maxit, extrap, stats, b_idx_a, b_wh_a):
     """Advance ``n_steps`` steps of ``n_sub`` implicit-Euler substeps of size ``h`` (s) in place.
 
     Arguments as :func:`.kernels.step_explicit`, plus: ``iw`` (7,N,3) work space: row 0 holds Δv
@@ -335,7 +341,8 @@ def step_implicit(n_steps, n_sub, h, xv, cst, X, mm, m_idx, m_par, b_idx, b_w, a
     constant block-Jacobi inverse of a linear model (unused for springs);
     ``md`` (N,) m(1 + hc) (kg); ``sv`` (N,) the symmetrizer s (linear models; 1 for springs);
     ``zero`` (N,3) zeros (rest positions for K p); ``stats`` (ST_SIZE,) int64 counters;
-    ``b_wh`` the bending stencils' weights times h (:func:`pcg_springs`).
+    ``b_idx_a``, ``b_wh_a`` the bending stencils in A (weights times h; none when bending is lagged,
+    see the module).
     Returns (status, steps completed)."""
     x = xv[0]
     v = xv[1]
@@ -370,9 +377,9 @@ def step_implicit(n_steps, n_sub, h, xv, cst, X, mm, m_idx, m_par, b_idx, b_w, a
             b[:, :] = 0.0
             if springs:
                 point_forces(x, v, f, mass, prm, flg)
-                surface_forces(x, v, f, b_idx, b_w, aero, faces, prm, flg)
+                aero_pass(x, v, f, aero, faces, prm, flg)
                 spring_system(x, v, f, m_idx, m_par, h, sysm, b)          # b = h² K v₀ so far
-                bending_add(v, b, b_idx, b_wh, 1.0)                       # b += h² K_b v₀
+                bending_force_and_rhs(x, v, f, b, b_idx, b_w, h2)         # f += K_b x, b += h² K_b v₀
                 for i in range(n):
                     if inv_mass[i] == 0.0:
                         b[i, 0] = 0.0
@@ -402,7 +409,7 @@ def step_implicit(n_steps, n_sub, h, xv, cst, X, mm, m_idx, m_par, b_idx, b_w, a
                         dv[i, k] = 2.0 * d1 - dprev[i, k]
                         dprev[i, k] = d1
             if springs:
-                its, ok = pcg_springs(dv, b, ws, m_idx, sysm, b_idx, b_wh, md, inv_mass, md3, w3, mask3, rtol, maxit)
+                its, ok = pcg_springs(dv, b, ws, m_idx, sysm, b_idx_a, b_wh_a, md, inv_mass, md3, w3, mask3, rtol, maxit)
             else:
                 its, ok = pcg(springs, dv, b, ws, zero, m_idx, m_par, prm, flg, sysm, pre, md, h2, sv, inv_mass,
                               rtol, maxit)

@@ -38,6 +38,7 @@ from .implicit_step import ST_ITERS, ST_SIZE, ST_SOLVES, ST_UNCONVERGED, step_im
 EXPLICIT = {"forward_euler": 0, "symplectic_euler": 1, "rk4": 2}
 RTOL = 1e-6      # CG: ‖b − AΔv‖ ≤ RTOL ‖b‖ (see test_core_implicit.py for what it matches)
 MAXIT = 2000     # CG iterations at most per solve
+BENDING_LAG_MAX = 0.1   # (h ω_b)² up to which bending stays out of A (core/implicit_step.py)
 
 
 class ImplicitEuler:
@@ -65,7 +66,16 @@ class ImplicitEuler:
         self._md = np.zeros(n)
         self._zero = np.zeros((n, 3))
         self.stats = np.zeros(ST_SIZE, dtype=np.int64)
-        self._b_wh = np.ascontiguousarray(h * sim._b_w)      # bending weights × h (h² Σ w wᵀ in A)
+        # bending in A (h² Σ w wᵀ) only where (h ω_b)² > BENDING_LAG_MAX (implicit_step.py)
+        self.bending_in_matrix = False
+        self._b_idx_a, self._b_wh_a = np.zeros((0, 2), dtype=np.int32), np.zeros((0, 1))
+        bend = sim._model.extra.get("bending")
+        if bend is not None and np.any(~sim.pinned):
+            from .stability import omega_max
+            self.bending_a = (h * omega_max(bend.stiffness(n), sim._mass, ~sim.pinned)) ** 2
+            if self.bending_a > BENDING_LAG_MAX:
+                self.bending_in_matrix = True
+                self._b_idx_a, self._b_wh_a = bend.pairs, np.ascontiguousarray(h * h * bend.vals)
         if sim._model.code == kn.MODEL_SPRINGS:
             self._sysm = np.zeros((len(sim._model.idx), 4))
             self._sv = np.ones(n)
@@ -92,7 +102,8 @@ class ImplicitEuler:
         """``n`` steps of the simulation in one compiled call. Returns (status, steps done)."""
         sim = self.sim
         return step_implicit(n, *sim._kernel_tail, self._iw, self._sysm, self._pre, self._md,
-                             self._sv, self._zero, self.rtol, self.maxit, self.extrapolate, self.stats, self._b_wh)
+                             self._sv, self._zero, self.rtol, self.maxit, self.extrapolate, self.stats,
+                             self._b_idx_a, self._b_wh_a)
 
 
 def _linear_preconditioner(sim, h):

@@ -62,8 +62,10 @@ P_GUST_DT = 49     # aero: gust table step, s
 P_SIZE = 50
 
 # --- flg indices -----------------------------------------------------------------------------
-F_MODEL, F_ROTATION, F_GRAVITY, F_DRAG, F_PROBE, F_POLE, F_FLOOR, F_CLOSED, F_DAMP, F_AERO = range(10)
-F_SIZE = 10
+F_MODEL, F_ROTATION, F_GRAVITY, F_DRAG, F_PROBE, F_POLE, F_FLOOR, F_CLOSED, F_DAMP, F_AERO, F_SLOW = range(11)
+F_SIZE = 11
+# flg[F_SLOW] = 1: the cloth's slow forces (bending, aero: :func:`surface_forces`) are evaluated once
+# per step and held over its substeps (multirate; set by the simulation only where dt·ω_slow is small)
 
 # --- elastic model codes (flg[F_MODEL]); each model's module names its kernel ------------------
 # flg[F_ROTATION]: an FEM element's rotation, 0 none (linear), 1 polar, 2 QR (core/fem.py)
@@ -226,10 +228,16 @@ def point_forces(x, v, f, mass, prm, flg):
 
 @njit(cache=True, nogil=True)
 def surface_forces(x, v, f, b_idx, b_w, aero, faces, prm, flg):
-    """f += the cloth components a scene may add: bending (:mod:`.bending`; ``b_idx`` (E,4),
-    ``b_w`` (E,4), zero rows when the scene has none) and the aero load (:mod:`.aero`, when
+    """f += the cloth components a scene may add: bending (:mod:`.bending`; ``b_idx`` (P,2),
+    ``b_w`` (P,1) the pairs of L, zero rows when the scene has none) and the aero load (:mod:`.aero`, when
     ``flg[F_AERO]``; ``aero`` its gust table) at time ``prm[P_TIME]``."""
     bending_add(x, f, b_idx, b_w, 1.0)
+    aero_pass(x, v, f, aero, faces, prm, flg)
+
+
+@njit(cache=True, nogil=True)
+def aero_pass(x, v, f, aero, faces, prm, flg):
+    """f += the aero load (:mod:`.aero`) at time ``prm[P_TIME]`` when the scene has one."""
     if flg[F_AERO] != 0:
         aero_forces(x, v, f, faces, aero, prm[P_TIME], prm[P_GUST_DT], prm[P_AERO_W], prm[P_AERO_W + 1],
                     prm[P_AERO_W + 2], prm[P_AERO_QN], prm[P_AERO_QT])
@@ -246,7 +254,8 @@ def total_forces(x, v, f, X, mass, m_idx, m_par, b_idx, b_w, aero, faces, prm, f
         spring_forces(x, v, f, m_idx, m_par)
     else:
         elastic_forces(x, f, X, m_idx, m_par, prm, flg)
-    surface_forces(x, v, f, b_idx, b_w, aero, faces, prm, flg)
+    if flg[F_SLOW] == 0:
+        surface_forces(x, v, f, b_idx, b_w, aero, faces, prm, flg)
 
 
 @njit(cache=True, nogil=True)
@@ -386,9 +395,11 @@ def step_explicit(method, n_steps, n_sub, h, xv, cst, X, mm, m_idx, m_par, b_idx
     m_par the elastic model's arrays; b_idx, b_w, aero the bending stencils and the gust table
     (:func:`surface_forces`); ct_v, ct_q, flist the contact's vertex, quadrature and
     candidate-face arrays. ``prm[P_FOUT:P_FOUT+3]`` receives the probe force averaged over the
-    last step's substeps (N). ``scratch`` is (7,N,3) work space: RK4 stages in rows 0–5 (rows 0
+    last step's substeps (N). ``scratch`` is (8,N,3) work space: RK4 stages in rows 0–5 (rows 0
     and 1, x₀ and v₀, hold the state at the substep start for every method: the colliders read
-    them), forces in row 6. Few, packed arguments keep the call overhead low (numba unboxes each
+    them), forces in row 6, and with ``flg[F_SLOW]`` the slow forces (bending, aero) of the
+    step's start in row 7, added to every substep's forces (multirate: the springs that need the
+    substeps are stepped with them, the slow forces at dt; Tuckerman, Berne & Martyna 1992). Few, packed arguments keep the call overhead low (numba unboxes each
     array argument on every call). Each substep: forces, the integrator's update, colliders,
     then the probe's constraint. Returns (status, steps completed).
     """
@@ -399,14 +410,21 @@ def step_explicit(method, n_steps, n_sub, h, xv, cst, X, mm, m_idx, m_par, b_idx
     f = scratch[6]
     probe_out = prm[P_FOUT:P_FOUT + 3]
     n = x.shape[0]
+    slow = flg[F_SLOW] != 0
+    fs = scratch[7]
     for s in range(n_steps):
         ax, ay, az = 0.0, 0.0, 0.0
+        if slow:
+            fs[:, :] = 0.0
+            surface_forces(x, v, fs, b_idx, b_w, aero, faces, prm, flg)
         for _ in range(n_sub):
             if method != M_RK4:                      # state at the substep start, for the colliders
                 scratch[0, :, :] = x
                 scratch[1, :, :] = v
             if method == M_SYMPLECTIC:               # paper eqs. 9–11: v += a h; x += v_new h
                 total_forces(x, v, f, X, mass, m_idx, m_par, b_idx, b_w, aero, faces, prm, flg)
+                if slow:
+                    f += fs
                 for i in range(n):
                     him = h * inv_mass[i]
                     v0_ = xv[1, i, 0] + him * f[i, 0]
@@ -420,6 +438,8 @@ def step_explicit(method, n_steps, n_sub, h, xv, cst, X, mm, m_idx, m_par, b_idx
                     xv[0, i, 2] += h * v2_
             elif method == M_FORWARD:                # x += v_old h; v += a h
                 total_forces(x, v, f, X, mass, m_idx, m_par, b_idx, b_w, aero, faces, prm, flg)
+                if slow:
+                    f += fs
                 for i in range(n):
                     im = inv_mass[i]
                     for k in range(3):
@@ -440,6 +460,8 @@ def step_explicit(method, n_steps, n_sub, h, xv, cst, X, mm, m_idx, m_par, b_idx
                 vs[:, :] = v
                 for stage in range(4):
                     total_forces(xs, vs, f, X, mass, m_idx, m_par, b_idx, b_w, aero, faces, prm, flg)
+                    if slow:
+                        f += fs
                     wgt = 1.0 if (stage == 0 or stage == 3) else 2.0
                     frac = 0.5 if stage < 2 else 1.0
                     for i in range(n):
@@ -486,8 +508,8 @@ def tangent_power_iteration(x, sp_idx, sp_par, b_idx, b_w, sqrt_inv_mass, z, y, 
     The product is matrix-free: u = s_i z_i − s_j z_j, w = K_s u, y_i += s_i w, y_j −= s_j w,
     with s = √(1/m) (0 for pinned particles, so their dofs drop out). The symmetric form makes
     the Rayleigh quotient zᵀy/zᵀz a lower bound of λ_max that converges quadratically in the
-    eigenvector error. The bending stencils (``b_idx``, ``b_w``; none: zero rows) add their
-    constant −K_b = Σ_e w wᵀ ⊗ I₃ (:mod:`.bending`): q = Σ_a w_a s_a z_a, y_a += s_a w_a q.
+    eigenvector error. Bending (``b_idx``, ``b_w``: the pairs of L = Σ_e w wᵀ, :mod:`.bending`;
+    none: zero rows) adds its constant −K_b = L ⊗ I₃: y_i += s_i Σ_j L_ij s_j z_j.
     ``z`` (N,3) holds the previous eigenvector estimate on entry and the new
     one on exit; ``y`` (N,3) is work space. Returns the Rayleigh quotient of the last iterate.
     """
@@ -539,22 +561,24 @@ def tangent_power_iteration(x, sp_idx, sp_par, b_idx, b_w, sqrt_inv_mass, z, y, 
             y[j, 0] -= sj * wx
             y[j, 1] -= sj * wy
             y[j, 2] -= sj * wz
-        for e in range(b_idx.shape[0]):
+        k = 0                                    # bending: y_i += s_i Σ_j L_ij s_j z_j
+        nb = b_idx.shape[0]
+        while k < nb:
+            i = b_idx[k, 0]
             qx = 0.0
             qy = 0.0
             qz = 0.0
-            for a in range(4):
-                i = b_idx[e, a]
-                c = b_w[e, a] * sqrt_inv_mass[i]
-                qx += c * z[i, 0]
-                qy += c * z[i, 1]
-                qz += c * z[i, 2]
-            for a in range(4):
-                i = b_idx[e, a]
-                c = b_w[e, a] * sqrt_inv_mass[i]
-                y[i, 0] += c * qx
-                y[i, 1] += c * qy
-                y[i, 2] += c * qz
+            while k < nb and b_idx[k, 0] == i:
+                j = b_idx[k, 1]
+                c = b_w[k, 0] * sqrt_inv_mass[j]
+                qx += c * z[j, 0]
+                qy += c * z[j, 1]
+                qz += c * z[j, 2]
+                k += 1
+            si = sqrt_inv_mass[i]
+            y[i, 0] += si * qx
+            y[i, 1] += si * qy
+            y[i, 2] += si * qz
         zy = 0.0
         yy = 0.0
         for i in range(n):

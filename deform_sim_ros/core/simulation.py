@@ -181,8 +181,8 @@ class Simulation:
         self._springs = u.springs
         self._navier = u.extra.get("stencil")
         bend = u.extra.get("bending")              # cloth bending (core/bending.py), or none
-        self._b_idx = bend.idx if bend is not None else np.zeros((0, 4), dtype=np.int32)
-        self._b_w = bend.w if bend is not None else np.zeros((0, 4))
+        self._b_idx = bend.pairs if bend is not None else np.zeros((0, 2), dtype=np.int32)
+        self._b_w = bend.vals if bend is not None else np.zeros((0, 1))
         self._K_linear = None      # linear models build K on first use (ElasticModel.stiffness is memoised)
 
     def _build_pins(self, s: Scene):
@@ -263,7 +263,7 @@ class Simulation:
         self._ct_v = ct_v
         self._ct_q = quadrature(4)
         self._flist = np.zeros(len(self._faces), dtype=np.int32)
-        self._scratch = np.zeros((7, n, 3))      # RK4 stages in rows 0–5, forces in row 6
+        self._scratch = np.zeros((8, n, 3))      # RK4 stages in rows 0–5, forces in row 6, slow forces in 7
         self._f = self._scratch[6]
         self._mm = np.stack([self._mass, self._inv_mass])
 
@@ -355,6 +355,27 @@ class Simulation:
         self.h = it.dt / n_sub
         self._implicit = ImplicitEuler(self, self.h) if it.method == "implicit_euler" else None
         self._configure_adaptive(s)
+        self._configure_slow_forces(s)
+
+    SLOW_MAX = 0.2   # dt·ω (and dt·rate) below which the cloth's slow forces are held over a step
+
+    def _configure_slow_forces(self, s: Scene):
+        """Multirate for the cloth components (:func:`.kernels.step_explicit`, ``F_SLOW``): with an
+        explicit method, bending and the aero load are evaluated once per step and held over its
+        substeps when dt·ω_b ≤ SLOW_MAX (ω_b bending's own stiffest mode, rad/s) and
+        dt·rate_aero ≤ SLOW_MAX (its damping rate, 1/s): the substeps are there for the springs,
+        and these forces change little within one dt. Otherwise they are evaluated every substep."""
+        self.omega_bending = 0.0
+        bend = self._model.extra.get("bending")
+        if bend is not None and np.any(~self.pinned):
+            self.omega_bending = omega_max(bend.stiffness(len(self._X)), self._mass, ~self.pinned)
+        rate = 0.0
+        if s.forces.aero is not None:
+            from .aero import damping_rate
+            rate = damping_rate(s.forces.aero, self.vertex_area, self._mass, ~self.pinned)
+        slow = (self.method in EXPLICIT and (bend is not None or s.forces.aero is not None)
+                and self.dt * self.omega_bending <= self.SLOW_MAX and self.dt * rate <= self.SLOW_MAX)
+        self._flg[kn.F_SLOW] = int(slow)
 
     # ------------------------------------------------------------------ state-following bound
     def _bound_for(self, omega_elastic: float) -> float:
