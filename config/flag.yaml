@@ -23,9 +23,11 @@
 # motion (a flat plate, Hoerner 1965) and skin friction C_t = 0.02 — the air that lets a falling
 # cloth float and settles its swing. Damping: β = 0.02 N·s/m per spring, c = 0.2 /s.
 # Pole: restitution on impact only (e = 0.3), Coulomb friction μ_s = 0.5, μ_k = 0.4 (fabric on a
-# painted pole, chosen, not measured).
+# painted pole, chosen, not measured); edges: true — the springs collide too, so the 5 cm cloth
+# cannot pass through the 2 cm pole between its particles and wraps it. The hoist is clipped 5 mm
+# beside the pole's axis plane (origin y = 0.005), as a flag's rings hold it on the pole's side.
 name: flag
-body: {shape: grid, rows: 8, cols: 10, spacing: 0.05, origin: [0.015, 0.0, 1.0]}
+body: {shape: grid, rows: 8, cols: 10, spacing: 0.05, origin: [0.015, 0.005, 1.0]}
 model: {type: mass_spring, particle_mass: 3.0e-4, stiffness: 5.0e3, shear_stiffness: 56.0,
         spring_damping: 0.02, damping: 0.2, bending_stiffness: 1.0e-5, compression: buckling}
 forces:
@@ -33,6 +35,6 @@ forces:
   - aero: {wind: [0.0, 0.0, 0.0], density: 1.2, normal_coefficient: 1.2, friction_coefficient: 0.02}
 constraints:
   - pin: {grid: [[0, 0], [-1, 0]]}
-  - pole: {radius: 0.01, restitution: 0.3, static_friction: 0.5, kinetic_friction: 0.4}
+  - pole: {radius: 0.01, restitution: 0.3, static_friction: 0.5, kinetic_friction: 0.4, edges: true}
 contact: {probe_radius: 0.02}                 # proxy contact, rigid tool (core/contact.py)
 integrator: {method: symplectic_euler, dt: 1.0e-3}

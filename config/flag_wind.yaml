@@ -7,7 +7,7 @@
 # Gusts: 15 % turbulence intensity on each component (open terrain near the ground), time scale
 # 0.5 s (Ornstein–Uhlenbeck), seeded.
 name: flag_wind
-body: {shape: grid, rows: 8, cols: 10, spacing: 0.05, origin: [0.015, 0.0, 1.0]}
+body: {shape: grid, rows: 8, cols: 10, spacing: 0.05, origin: [0.015, 0.005, 1.0]}
 model: {type: mass_spring, particle_mass: 3.0e-4, stiffness: 5.0e3, shear_stiffness: 56.0,
         spring_damping: 0.02, damping: 0.2, bending_stiffness: 1.0e-5, compression: buckling}
 forces:
@@ -16,6 +16,6 @@ forces:
            gust: {intensity: 0.15, time_scale: 0.5, seed: 1}}
 constraints:
   - pin: {grid: [[0, 0], [-1, 0]]}
-  - pole: {radius: 0.01, restitution: 0.3, static_friction: 0.5, kinetic_friction: 0.4}
+  - pole: {radius: 0.01, restitution: 0.3, static_friction: 0.5, kinetic_friction: 0.4, edges: true}
 contact: {probe_radius: 0.02}                 # proxy contact, rigid tool (core/contact.py)
 integrator: {method: symplectic_euler, dt: 1.0e-3}

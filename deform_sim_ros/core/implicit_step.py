@@ -59,8 +59,8 @@ import numpy as np
 from numba import njit
 
 from .bending import bending_add, bending_force_and_rhs
-from .kernels import (FAST, F_DAMP, F_MODEL, MODEL_SPRINGS, P_C, P_DMAX, P_FOUT, P_TIME, S_OK, aero_pass,
-                      apply_colliders, check_state, contact_pass, elastic_forces, point_forces, total_forces)
+from .kernels import (FAST, F_DAMP, F_MODEL, MODEL_SPRINGS, P_C, P_DMAX, P_FOUT, P_STEP, P_TIME, S_OK, aero_pass,
+                      apply_colliders, check_state, contact_pass, pole_edges, elastic_forces, point_forces, total_forces)
 
 # stats[] entries
 ST_SOLVES, ST_ITERS, ST_MAXITERS, ST_UNCONVERGED = range(4)
@@ -371,7 +371,8 @@ def step_implicit(n_steps, n_sub, h, xv, cst, X, mm, m_idx, m_par, b_idx, b_w, a
             mask3[3 * i + k] = 1.0 if inv_mass[i] != 0.0 else 0.0
     for s in range(n_steps):
         ax, ay, az = 0.0, 0.0, 0.0
-        for _ in range(n_sub):
+        for sub in range(n_sub):
+            prm[P_TIME] = (prm[P_STEP] + s) * (n_sub * h) + sub * h
             x0[:, :] = x
             v0[:, :] = v
             b[:, :] = 0.0
@@ -426,8 +427,8 @@ def step_implicit(n_steps, n_sub, h, xv, cst, X, mm, m_idx, m_par, b_idx, b_w, a
                         v[i, k] = vk
                         x[i, k] = x0[i, k] + h * vk
             apply_colliders(x, v, x0, v0, h, inv_mass, prm, flg)
+            pole_edges(x, v, m_idx, inv_mass, prm, flg)
             px, py, pz = contact_pass(x, v, X, inv_mass, faces, ct_v, ct_q, flist, cst, prm, flg, h)
-            prm[P_TIME] += h
             ax += px
             ay += py
             az += pz

@@ -203,15 +203,16 @@ class ImplicitEulerReference:
         u = sim._model
         for s in range(n):
             acc = np.zeros(3)
-            for _ in range(sim.substeps):
+            for sub in range(sim.substeps):
+                sim._prm[kn.P_TIME] = (st.steps + s) * (sim.substeps * sim.h) + sub * sim.h
                 kn.total_forces(st.x, st.v, sim._f, sim._X, sim._mass, u.idx, u.par, sim._b_idx, sim._b_w, sim._aero_table,
                                 sim._faces, sim._prm, sim._flg)
                 x0, v0 = st.x.copy(), st.v.copy()
                 self.step(st.x, st.v, sim._f)
                 kn.apply_colliders(st.x, st.v, x0, v0, sim.h, sim._inv_mass, sim._prm, sim._flg)
+                kn.pole_edges(st.x, st.v, u.idx, sim._inv_mass, sim._prm, sim._flg)
                 acc += kn.contact_pass(st.x, st.v, sim._X, sim._inv_mass, sim._faces, sim._ct_v, sim._ct_q,
                                        sim._flist, st.contact, sim._prm, sim._flg, sim.h)
-                sim._prm[kn.P_TIME] += sim.h
             status = kn.check_state(st.x, sim._X, sim._prm[kn.P_DMAX], sim._prm)
             if status != kn.S_OK:
                 return status, s

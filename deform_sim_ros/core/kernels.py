@@ -54,16 +54,18 @@ P_WACQ = 34        # proxy re-acquisition rate ω, 1/s
 P_DEPTH_MAX = 35   # proxy depth limit δ_max, m
 P_AMIN = 36        # least contact patch radius a_min, m
 P_BBOX = 37        # rest bounding box (lo 3, hi 3), m
-P_TIME = 43        # simulation time at the start of the current substep, s (aero gusts read it)
+P_TIME = 43        # time at the start of the current substep, s (aero gusts read it):
+                   # (P_STEP + s)·n_sub·h + k·h in step s, substep k — the same however a run is chunked
 P_AERO_QN = 44     # aero: ½ ρ C_n, kg/m³ (core/aero.py)
 P_AERO_QT = 45     # aero: ½ ρ C_t, kg/m³
 P_AERO_W = 46      # aero: mean wind W (3), m/s
 P_GUST_DT = 49     # aero: gust table step, s
-P_SIZE = 50
+P_STEP = 50        # steps taken before this kernel call (an integer): the clock of P_TIME
+P_SIZE = 51
 
 # --- flg indices -----------------------------------------------------------------------------
-F_MODEL, F_ROTATION, F_GRAVITY, F_DRAG, F_PROBE, F_POLE, F_FLOOR, F_CLOSED, F_DAMP, F_AERO, F_SLOW = range(11)
-F_SIZE = 11
+F_MODEL, F_ROTATION, F_GRAVITY, F_DRAG, F_PROBE, F_POLE, F_FLOOR, F_CLOSED, F_DAMP, F_AERO, F_SLOW, F_POLE_EDGES = range(12)
+F_SIZE = 12
 # flg[F_SLOW] = 1: the cloth's slow forces (bending, aero: :func:`surface_forces`) are evaluated once
 # per step and held over its substeps (multirate; set by the simulation only where dt·ω_slow is small)
 
@@ -364,6 +366,54 @@ def apply_colliders(x, v, x0, v0, h, inv_mass, prm, flg):
 
 
 @njit(cache=True, nogil=True)
+def pole_edges(x, v, sp_idx, inv_mass, prm, flg):
+    """Springs against the pole (``pole: {edges: true}``), after :func:`apply_colliders`: a spring
+    (a, b) whose closest point p = a + t(b − a) to the axis lies inside the pole radius ε by δ is
+    pushed out along the horizontal normal n at p, the ends moved by (1 − t) λ n and t λ n with
+    λ = δ / ((1 − t)² + t²) (so p moves by δ: the projection of an edge–point constraint, as in
+    position-based cloth), pinned ends staying put; the ends' inward normal velocity is removed.
+    With a coarse cloth (5 cm springs on a 2 cm pole) particles alone let the cloth pass through."""
+    if flg[F_POLE_EDGES] == 0 or flg[F_POLE] == 0 or flg[F_MODEL] != MODEL_SPRINGS:
+        return
+    eps = prm[P_POLE_EPS]
+    ax, ay = prm[P_POLE_X], prm[P_POLE_X + 1]
+    for s in range(sp_idx.shape[0]):
+        a, b = sp_idx[s, 0], sp_idx[s, 1]
+        pax, pay = x[a, 0] - ax, x[a, 1] - ay
+        dx, dy = x[b, 0] - x[a, 0], x[b, 1] - x[a, 1]
+        l2 = dx * dx + dy * dy
+        if l2 <= 1e-24:
+            continue
+        t = -(pax * dx + pay * dy) / l2
+        if t <= 0.0 or t >= 1.0:
+            continue                                  # an end is closest: the particle collider's case
+        px, py = pax + t * dx, pay + t * dy
+        r = math.sqrt(px * px + py * py)
+        if r >= eps:
+            continue
+        if r > 1e-12:
+            nx, ny = px / r, py / r
+        else:
+            nn = math.sqrt(l2)
+            nx, ny = -dy / nn, dx / nn
+        wa = (1.0 - t) if inv_mass[a] != 0.0 else 0.0
+        wb = t if inv_mass[b] != 0.0 else 0.0
+        den = wa * wa + wb * wb
+        if den == 0.0:
+            continue
+        lam = (eps - r) / den
+        x[a, 0] += wa * lam * nx
+        x[a, 1] += wa * lam * ny
+        x[b, 0] += wb * lam * nx
+        x[b, 1] += wb * lam * ny
+        for i in (a, b):
+            vn = v[i, 0] * nx + v[i, 1] * ny
+            if vn < 0.0 and inv_mass[i] != 0.0:
+                v[i, 0] -= vn * nx
+                v[i, 1] -= vn * ny
+
+
+@njit(cache=True, nogil=True)
 def check_state(x, X, dmax, prm):
     """S_OK, S_NONFINITE if any coordinate is NaN/Inf, S_UNBOUNDED if |x − X| > dmax.
 
@@ -415,9 +465,11 @@ def step_explicit(method, n_steps, n_sub, h, xv, cst, X, mm, m_idx, m_par, b_idx
     for s in range(n_steps):
         ax, ay, az = 0.0, 0.0, 0.0
         if slow:
+            prm[P_TIME] = (prm[P_STEP] + s) * (n_sub * h)
             fs[:, :] = 0.0
             surface_forces(x, v, fs, b_idx, b_w, aero, faces, prm, flg)
-        for _ in range(n_sub):
+        for sub in range(n_sub):
+            prm[P_TIME] = (prm[P_STEP] + s) * (n_sub * h) + sub * h
             if method != M_RK4:                      # state at the substep start, for the colliders
                 scratch[0, :, :] = x
                 scratch[1, :, :] = v
@@ -479,8 +531,8 @@ def step_explicit(method, n_steps, n_sub, h, xv, cst, X, mm, m_idx, m_par, b_idx
                         x[i, k] = x0[i, k] + h / 6.0 * kx[i, k]
                         v[i, k] = v0[i, k] + h / 6.0 * kv[i, k]
             apply_colliders(x, v, scratch[0], scratch[1], h, inv_mass, prm, flg)
+            pole_edges(x, v, m_idx, inv_mass, prm, flg)
             px, py, pz = contact_pass(x, v, X, inv_mass, faces, ct_v, ct_q, flist, cst, prm, flg, h)
-            prm[P_TIME] += h
             ax += px
             ay += py
             az += pz

@@ -38,7 +38,8 @@ Schema (SI units; frame ``world``, z up, REP 103)::
     constraints:
       - pin: {below_z: -0.08}               # or indices: [..], grid: [[r, c], ..], above_z
       - pole: {radius: 0.01, restitution: 0.5, static_friction: 0.5, kinetic_friction: 0.4,
-               bounce_threshold: 0.01, axis_xy: [0, 0]}   # e on impacts only; Coulomb μ_s ≥ μ_k
+               bounce_threshold: 0.01, axis_xy: [0, 0], edges: false}   # e on impacts only; Coulomb μ_s ≥ μ_k;
+               # edges: true — a mass-spring body's springs collide with the pole too (a cloth wraps it)
       - floor: {z: -0.5, restitution: 0.2, static_friction: 0.5, kinetic_friction: 0.5}
         # (friction: μ, the key of older scenes, sets μ_s = μ_k = μ)
     contact: {probe_radius: 0.01}           # m; proxy contact (see core/contact.py); optional:
@@ -176,6 +177,7 @@ class Pole:
     kinetic_friction: float = 0.4     # μ_k ≤ μ_s
     axis_xy: tuple = (0.0, 0.0)       # m
     bounce_threshold: float = 0.01    # m/s: slower arrivals stop without rebound
+    edges: bool = False               # springs (cloth edges) collide too, not only particles
 
 
 @dataclass(frozen=True)
@@ -464,12 +466,13 @@ def _constraints(items):
             pins.append(Pin(tuple(idx), tuple(tuple(p) for p in grid), _num(opts, "below_z", w), _num(opts, "above_z", w)))
         elif name == "pole":
             _keys(opts, w, {"radius", "restitution", "friction", "static_friction", "kinetic_friction",
-                            "bounce_threshold", "axis_xy"})
+                            "bounce_threshold", "axis_xy", "edges"})
             mus, muk = _coulomb(opts, w, Pole.static_friction, Pole.kinetic_friction)
             pole = Pole(_num(opts, "radius", w, 0.01, lo=0, lo_open=True),
                         _num(opts, "restitution", w, 0.5, lo=0, hi=1), mus, muk,
                         _vec(opts, "axis_xy", w, (0.0, 0.0), n=2),
-                        _num(opts, "bounce_threshold", w, 0.01, lo=0))
+                        _num(opts, "bounce_threshold", w, 0.01, lo=0),
+                        _choice(opts, "edges", w, False, (True, False)))
         elif name == "floor":
             _keys(opts, w, {"z", "restitution", "friction", "static_friction", "kinetic_friction", "bounce_threshold"})
             mus, muk = _coulomb(opts, w, Floor.static_friction, Floor.kinetic_friction)

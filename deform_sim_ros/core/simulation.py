@@ -227,6 +227,7 @@ class Simulation:
             prm[kn.P_POLE_MUK] = s.pole.kinetic_friction
             prm[kn.P_POLE_VTH] = s.pole.bounce_threshold
             prm[kn.P_POLE_X:kn.P_POLE_X + 2] = s.pole.axis_xy
+            flg[kn.F_POLE_EDGES] = int(s.pole.edges)
         if s.floor is not None:
             flg[kn.F_FLOOR] = 1
             prm[kn.P_FLOOR_Z] = s.floor.z
@@ -665,7 +666,7 @@ class Simulation:
 
     def _advance(self, n):
         st = self._state
-        self._prm[kn.P_TIME] = st.steps * self.dt        # the gusts' clock (core/aero.py)
+        self._prm[kn.P_STEP] = st.steps                  # the gusts' clock (core/aero.py, kernels.P_TIME)
         if self._implicit is None:
             status, done = kn.step_explicit(self._explicit_code, n, *self._kernel_tail)
         else:
