@@ -38,12 +38,19 @@ MEASURED_ELSEWHERE = {   # issue #2, same work on this machine (µs): PyBullet, 
 }
 
 
-def cloth_dict(method="symplectic_euler", dt=1e-3) -> dict:
-    return {"name": "cloth_100x100",
+BENDING_B = 1.0e-5   # N·m: the flag's polyester (config/flag.yaml), for the "+ bending" cloth row
+
+
+def cloth_dict(method="symplectic_euler", dt=1e-3, bending: float = 0.0) -> dict:
+    """The 100×100 cloth of issue #2; ``bending`` B (N·m) > 0 adds core/bending.py (issue 18)."""
+    d = {"name": "cloth_100x100",
             "body": {"shape": "grid", "rows": 100, "cols": 100, "spacing": 0.01},
             "model": {"type": "mass_spring", "particle_mass": 0.001, "stiffness": 100.0},
             "forces": ["gravity"], "constraints": [{"pin": {"grid": [[0, 0], [0, -1]]}}],
             "integrator": {"method": method, "dt": dt}}
+    if bending > 0:
+        d["model"]["bending_stiffness"] = bending
+    return d
 
 
 def speed_scenes():
@@ -59,6 +66,8 @@ def speed_scenes():
     return [("flag_8x10", flag, None),
             ("flag_8x10 + probe", flag, press),
             ("cloth_100x100", lambda m: scene_from_dict(cloth_dict(m)).with_integrator(substeps=1, on_unstable="ignore"), None),
+            ("cloth_100x100 + bending", lambda m: scene_from_dict(cloth_dict(m, bending=BENDING_B)).with_integrator(
+                substeps=1, on_unstable="ignore"), None),
             ("sphere_l4", sphere, None),
             ("sphere_l4 + probe", sphere, press)]
 
