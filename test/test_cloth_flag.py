@@ -147,3 +147,22 @@ def test_in_the_wind_the_flag_flaps_with_a_dominant_frequency_and_its_fly_edge_p
     cos = float(mean @ w[:2] / np.linalg.norm(mean))
     assert cos > math.cos(math.radians(30.0)) and np.linalg.norm(mean) > 0.25   # fly edge downwind, flying
     assert np.all(h @ w[:2] > 0.0)                     # and never blown back past the pole
+
+
+def test_flag_paper_keeps_the_papers_pole_response_v_becomes_k_vn_plus_beta_vt():
+    """Paper eqs. 12–14: a particle arriving at the pole leaves with k v_n + β v_t."""
+    from deform_sim_ros.core import scene_from_dict
+    sc = load_scene("flag_paper")
+    assert sc.pole.response == "paper" and sc.model.bending_stiffness == 0 and sc.forces.aero is None
+    sim = Simulation(scene_from_dict({
+        "body": {"shape": "grid", "rows": 1, "cols": 2, "spacing": 0.5, "origin": [0.0105, 0.0, 0.0]},
+        "model": {"type": "mass_spring", "particle_mass": 0.01, "stiffness": 1e-6},
+        "constraints": [{"pin": {"indices": [1]}},
+                        {"pole": {"radius": 0.01, "response": "paper", "normal_factor": -0.3, "tangent_factor": 0.9}}],
+        "integrator": {"method": "symplectic_euler", "dt": 1e-3, "on_unstable": "ignore", "energy_guard": False}}))
+    st = sim.get_state()
+    st.v[0] = [-1.0, 0.0, 0.5]                       # towards the axis (n = +x), sliding along it
+    sim.set_state(st)
+    sim.step(1)
+    np.testing.assert_allclose(sim.velocities[0], [0.3, 0.0, 0.45], rtol=1e-6, atol=1e-12)
+    assert math.hypot(*sim.positions[0, :2]) >= 0.01 - 1e-12        # projected back onto the surface

@@ -227,6 +227,8 @@ def test_a_soft_cloths_bending_is_lagged_out_of_the_implicit_matrix_and_stays_cl
     a, r = Simulation(sc), Simulation(sc)
     assert not a._implicit.bending_in_matrix and a._implicit.bending_a < 0.1
     r._implicit = ImplicitEulerReference(r, r.h)
+    assert r._implicit._bending()[1] is False          # the reference follows the same rule ...
+    r._implicit._Kb_in_A = True                        # ... here it solves with bending in A
     a.step(200)
     r.step(200)
     disp = float(np.max(np.abs(r.positions - r.rest_positions)))

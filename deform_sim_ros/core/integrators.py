@@ -165,10 +165,21 @@ class ImplicitEulerReference:
         if self._lu is not None:
             return self._K, None
         K, D = sim._springs.jacobians(x, len(x))
-        bend = sim._model.extra.get("bending")
-        if bend is not None:
-            K = K + bend.stiffness(len(x))
         return K.tocsr()[self.dof][:, self.dof], D.tocsr()[self.dof][:, self.dof]
+
+    def _bending(self):
+        """(K_b on the free DOF or None, whether it is in A): the compiled step's rule,
+        (h ω_b)² > BENDING_LAG_MAX (core/implicit_step.py)."""
+        sim = self.sim
+        bend = sim._model.extra.get("bending")
+        if bend is None:
+            return None, False
+        if not hasattr(self, "_Kb"):
+            from .stability import omega_max
+            n = len(sim._X)
+            self._Kb = bend.stiffness(n).tocsr()[self.dof][:, self.dof]
+            self._Kb_in_A = (self.h * omega_max(bend.stiffness(n), sim._mass, ~sim.pinned)) ** 2 > BENDING_LAG_MAX
+        return self._Kb, self._Kb_in_A
 
     def step(self, x, v, f):
         """One step in place; ``f`` (N,3) must hold the forces at (x, v). The probe is a
@@ -177,6 +188,11 @@ class ImplicitEulerReference:
         K, D = self._jacobians(x)
         v0 = v.reshape(-1)[dof]
         b = h * (f.reshape(-1)[dof] + h * (K @ v0))
+        Kb, in_a = self._bending() if self._lu is None else (None, False)
+        if Kb is not None:
+            b += h * h * (Kb @ v0)
+            if in_a:
+                K = K + Kb
         if self._lu is not None:
             dv = self._lu.solve(b)
         else:

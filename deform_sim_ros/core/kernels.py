@@ -61,7 +61,10 @@ P_AERO_QT = 45     # aero: ½ ρ C_t, kg/m³
 P_AERO_W = 46      # aero: mean wind W (3), m/s
 P_GUST_DT = 49     # aero: gust table step, s
 P_STEP = 50        # steps taken before this kernel call (an integer): the clock of P_TIME
-P_SIZE = 51
+P_POLE_PAPER = 51  # pole response of paper eqs. 12–14 when 1: v ← k v_n + β v_t (k, β below)
+P_POLE_K = 52      # paper eq. 14: k (< 0 reflects the normal part)
+P_POLE_BETA = 53   # paper eq. 14: β (scales the tangential part)
+P_SIZE = 54
 
 # --- flg indices -----------------------------------------------------------------------------
 F_MODEL, F_ROTATION, F_GRAVITY, F_DRAG, F_PROBE, F_POLE, F_FLOOR, F_CLOSED, F_DAMP, F_AERO, F_SLOW, F_POLE_EDGES = range(12)
@@ -345,7 +348,18 @@ def apply_colliders(x, v, x0, v0, h, inv_mass, prm, flg):
                 nx, ny = ox / dist, oy / dist
             else:
                 nx, ny = 1.0, 0.0
-            contact_response(x, v, x0, v0, h, i, nx, ny, 0.0, e, mus, muk, vth)
+            if prm[P_POLE_PAPER] != 0.0:
+                # paper eqs. 12–14 as printed: v_n = n(n·v), v_t = v − v_n, v ← k v_n + β v_t
+                # (while approaching; paper-notes: then projected back to the surface)
+                vn = v[i, 0] * nx + v[i, 1] * ny
+                if vn < 0.0:
+                    kk, bb = prm[P_POLE_K], prm[P_POLE_BETA]
+                    tx, ty, tz = v[i, 0] - vn * nx, v[i, 1] - vn * ny, v[i, 2]
+                    v[i, 0] = kk * vn * nx + bb * tx
+                    v[i, 1] = kk * vn * ny + bb * ty
+                    v[i, 2] = bb * tz
+            else:
+                contact_response(x, v, x0, v0, h, i, nx, ny, 0.0, e, mus, muk, vth)
             ox = x[i, 0] - ax                          # what is still inside: onto the surface
             oy = x[i, 1] - ay
             dist = math.sqrt(ox * ox + oy * oy)

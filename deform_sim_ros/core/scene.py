@@ -40,6 +40,8 @@ Schema (SI units; frame ``world``, z up, REP 103)::
       - pole: {radius: 0.01, restitution: 0.5, static_friction: 0.5, kinetic_friction: 0.4,
                bounce_threshold: 0.01, axis_xy: [0, 0], edges: false}   # e on impacts only; Coulomb μ_s ≥ μ_k;
                # edges: true — a mass-spring body's springs collide with the pole too (a cloth wraps it)
+               # response: paper — eqs. 12–14 as printed, v ← k v_n + β v_t (normal_factor k ∈ [−1, 0],
+               #   tangent_factor β ∈ [0, 1]) instead of restitution and Coulomb friction
       - floor: {z: -0.5, restitution: 0.2, static_friction: 0.5, kinetic_friction: 0.5}
         # (friction: μ, the key of older scenes, sets μ_s = μ_k = μ)
     contact: {probe_radius: 0.01}           # m; proxy contact (see core/contact.py); optional:
@@ -178,6 +180,9 @@ class Pole:
     axis_xy: tuple = (0.0, 0.0)       # m
     bounce_threshold: float = 0.01    # m/s: slower arrivals stop without rebound
     edges: bool = False               # springs (cloth edges) collide too, not only particles
+    response: str = "coulomb"         # coulomb (restitution + Coulomb friction) | paper (eqs. 12–14)
+    normal_factor: float = -0.3       # paper: k of v ← k v_n + β v_t (k < 0 reflects)
+    tangent_factor: float = 0.9       # paper: β
 
 
 @dataclass(frozen=True)
@@ -466,13 +471,17 @@ def _constraints(items):
             pins.append(Pin(tuple(idx), tuple(tuple(p) for p in grid), _num(opts, "below_z", w), _num(opts, "above_z", w)))
         elif name == "pole":
             _keys(opts, w, {"radius", "restitution", "friction", "static_friction", "kinetic_friction",
-                            "bounce_threshold", "axis_xy", "edges"})
+                            "bounce_threshold", "axis_xy", "edges", "response", "normal_factor",
+                            "tangent_factor"})
             mus, muk = _coulomb(opts, w, Pole.static_friction, Pole.kinetic_friction)
             pole = Pole(_num(opts, "radius", w, 0.01, lo=0, lo_open=True),
                         _num(opts, "restitution", w, 0.5, lo=0, hi=1), mus, muk,
                         _vec(opts, "axis_xy", w, (0.0, 0.0), n=2),
                         _num(opts, "bounce_threshold", w, 0.01, lo=0),
-                        _choice(opts, "edges", w, False, (True, False)))
+                        _choice(opts, "edges", w, False, (True, False)),
+                        _choice(opts, "response", w, "coulomb", ("coulomb", "paper")),
+                        _num(opts, "normal_factor", w, -0.3, lo=-1, hi=0),
+                        _num(opts, "tangent_factor", w, 0.9, lo=0, hi=1))
         elif name == "floor":
             _keys(opts, w, {"z", "restitution", "friction", "static_friction", "kinetic_friction", "bounce_threshold"})
             mus, muk = _coulomb(opts, w, Floor.static_friction, Floor.kinetic_friction)

@@ -228,6 +228,9 @@ class Simulation:
             prm[kn.P_POLE_VTH] = s.pole.bounce_threshold
             prm[kn.P_POLE_X:kn.P_POLE_X + 2] = s.pole.axis_xy
             flg[kn.F_POLE_EDGES] = int(s.pole.edges)
+            prm[kn.P_POLE_PAPER] = float(s.pole.response == "paper")
+            prm[kn.P_POLE_K] = s.pole.normal_factor
+            prm[kn.P_POLE_BETA] = s.pole.tangent_factor
         if s.floor is not None:
             flg[kn.F_FLOOR] = 1
             prm[kn.P_FLOOR_Z] = s.floor.z
