@@ -114,10 +114,11 @@ def aero_forces(x, v, f, faces, table, t, gdt, wx0, wy0, wz0, qn, qt):
 
 
 def damping_rate(aero, vertex_area, mass, free) -> float:
-    """Largest linearised damping rate (1/s) of the aero load at rest in the strongest expected
-    wind |W| + 3σ: ∂F/∂v of ½ρC A |r| r is at most ρ C A |r| per face (the 2|r| of the quadratic,
-    a ninth per vertex pair summed over the faces around a vertex ≤ its vertex area × 1/3 ... taken
-    here conservatively as ρ max(C_n, C_t) |r| A_i / m_i, A_i the vertex area)."""
+    """A conservative linearised damping rate (1/s) of the aero load for the stability bound: per
+    face ∂F/∂v of ½ρC A |r| r is at most ρ C A |r| (the quadratic's 2·½), shared over its three
+    vertices and felt by each through its velocity's third, so a vertex's rate is at most
+    ρ max(C_n, C_t) |r| A_i / m_i with A_i its vertex area; |r| is taken as the strongest expected
+    wind, |W| (1 + 3 max I_k)."""
     if not np.any(free):
         return 0.0
     W = float(np.linalg.norm(aero.wind))
