@@ -38,6 +38,7 @@ from .implicit_step import ST_ITERS, ST_SIZE, ST_SOLVES, ST_UNCONVERGED, step_im
 EXPLICIT = {"forward_euler": 0, "symplectic_euler": 1, "rk4": 2}
 RTOL = 1e-6      # CG: ‖b − AΔv‖ ≤ RTOL ‖b‖ (see test_core_implicit.py for what it matches)
 MAXIT = 2000     # CG iterations at most per solve
+BENDING_LAG_MAX = 0.1   # (h ω_b)² up to which bending stays out of A (core/implicit_step.py)
 
 
 class ImplicitEuler:
@@ -65,6 +66,16 @@ class ImplicitEuler:
         self._md = np.zeros(n)
         self._zero = np.zeros((n, 3))
         self.stats = np.zeros(ST_SIZE, dtype=np.int64)
+        # bending in A (h² Σ w wᵀ) only where (h ω_b)² > BENDING_LAG_MAX (implicit_step.py)
+        self.bending_in_matrix = False
+        self._b_idx_a, self._b_wh_a = np.zeros((0, 2), dtype=np.int32), np.zeros((0, 1))
+        bend = sim._model.extra.get("bending")
+        if bend is not None and np.any(~sim.pinned):
+            from .stability import omega_max
+            self.bending_a = (h * omega_max(bend.stiffness(n), sim._mass, ~sim.pinned)) ** 2
+            if self.bending_a > BENDING_LAG_MAX:
+                self.bending_in_matrix = True
+                self._b_idx_a, self._b_wh_a = bend.pairs, np.ascontiguousarray(h * h * bend.vals)
         if sim._model.code == kn.MODEL_SPRINGS:
             self._sysm = np.zeros((len(sim._model.idx), 4))
             self._sv = np.ones(n)
@@ -91,7 +102,8 @@ class ImplicitEuler:
         """``n`` steps of the simulation in one compiled call. Returns (status, steps done)."""
         sim = self.sim
         return step_implicit(n, *sim._kernel_tail, self._iw, self._sysm, self._pre, self._md,
-                             self._sv, self._zero, self.rtol, self.maxit, self.extrapolate, self.stats)
+                             self._sv, self._zero, self.rtol, self.maxit, self.extrapolate, self.stats,
+                             self._b_idx_a, self._b_wh_a)
 
 
 def _linear_preconditioner(sim, h):
@@ -155,6 +167,20 @@ class ImplicitEulerReference:
         K, D = sim._springs.jacobians(x, len(x))
         return K.tocsr()[self.dof][:, self.dof], D.tocsr()[self.dof][:, self.dof]
 
+    def _bending(self):
+        """(K_b on the free DOF or None, whether it is in A): the compiled step's rule,
+        (h ω_b)² > BENDING_LAG_MAX (core/implicit_step.py)."""
+        sim = self.sim
+        bend = sim._model.extra.get("bending")
+        if bend is None:
+            return None, False
+        if not hasattr(self, "_Kb"):
+            from .stability import omega_max
+            n = len(sim._X)
+            self._Kb = bend.stiffness(n).tocsr()[self.dof][:, self.dof]
+            self._Kb_in_A = (self.h * omega_max(bend.stiffness(n), sim._mass, ~sim.pinned)) ** 2 > BENDING_LAG_MAX
+        return self._Kb, self._Kb_in_A
+
     def step(self, x, v, f):
         """One step in place; ``f`` (N,3) must hold the forces at (x, v). The probe is a
         constraint applied after the step (core/contact.py), not part of this system."""
@@ -162,6 +188,11 @@ class ImplicitEulerReference:
         K, D = self._jacobians(x)
         v0 = v.reshape(-1)[dof]
         b = h * (f.reshape(-1)[dof] + h * (K @ v0))
+        Kb, in_a = self._bending() if self._lu is None else (None, False)
+        if Kb is not None:
+            b += h * h * (Kb @ v0)
+            if in_a:
+                K = K + Kb
         if self._lu is not None:
             dv = self._lu.solve(b)
         else:
@@ -188,11 +219,14 @@ class ImplicitEulerReference:
         u = sim._model
         for s in range(n):
             acc = np.zeros(3)
-            for _ in range(sim.substeps):
-                kn.total_forces(st.x, st.v, sim._f, sim._X, sim._mass, u.idx, u.par, sim._prm, sim._flg)
+            for sub in range(sim.substeps):
+                sim._prm[kn.P_TIME] = (st.steps + s) * (sim.substeps * sim.h) + sub * sim.h
+                kn.total_forces(st.x, st.v, sim._f, sim._X, sim._mass, u.idx, u.par, sim._b_idx, sim._b_w, sim._aero_table,
+                                sim._faces, sim._prm, sim._flg)
                 x0, v0 = st.x.copy(), st.v.copy()
                 self.step(st.x, st.v, sim._f)
                 kn.apply_colliders(st.x, st.v, x0, v0, sim.h, sim._inv_mass, sim._prm, sim._flg)
+                kn.pole_edges(st.x, st.v, u.idx, sim._inv_mass, sim._prm, sim._flg)
                 acc += kn.contact_pass(st.x, st.v, sim._X, sim._inv_mass, sim._faces, sim._ct_v, sim._ct_q,
                                        sim._flist, st.contact, sim._prm, sim._flg, sim.h)
             status = kn.check_state(st.x, sim._X, sim._prm[kn.P_DMAX], sim._prm)
