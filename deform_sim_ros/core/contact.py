@@ -71,7 +71,16 @@ C_LAST = 16       # closed: the device's last centre while out of contact (3), m
 C_LIST_C = 19     # closed: centre of the cached candidate-face list (3), m
 C_LIST_R = 22     # closed: radius it covers, m
 C_LIST_N = 23     # closed: faces in it (−1: none cached)
-C_SIZE = 24
+C_IN_C = 24       # closed: device centre at the last inside/outside test (3), m
+C_IN_R = 27       # closed: radius around it within which that answer holds, m (−1: none)
+C_INSIDE = 28     # closed: 1 if that centre was inside the rest body
+C_WORK = 29       # work done by the tool on the body since rest, J (the guard's energy budget)
+C_TPREV = 30      # closed: last substep's constraint target T, m (its rise is the tool's work)
+C_FADE = 31       # recovery after a divergence: fraction of the press left (1 → 0), 0 = none
+C_FADE_D = 32     # closed: the proxy depth when the fade began, m
+C_OFF = 33        # closed: offset of the constraint from T (≤ 0, m): the body's own surface at the touch
+C_FRESH = 34      # closed: 1 until the first substep that presses after a release
+C_SIZE = 35
 
 PATCH_EDGES = 1.5      # a_min in mean rest edge lengths (measured choice: README, "Probe contact")
 HERTZ_MEAN = 0.8       # pressure-weighted mean indentation / δ under Hertz's pressure
@@ -90,8 +99,9 @@ def quadrature(order: int = 4) -> np.ndarray:
 
 
 def vertex_normals_curvature(X: np.ndarray, faces: np.ndarray, edges: np.ndarray) -> np.ndarray:
-    """(N,5): area-weighted unit vertex normals (3), mean curvature κ (1/m) and a zero column
-    (the kernel's scratch for the patch weights, kept zero between calls).
+    """(N,6): area-weighted unit vertex normals (3), mean curvature κ (1/m), a zero column
+    (the kernel's scratch for the patch weights, kept zero between calls) and a column of ones
+    (1 for a free vertex: the caller zeroes it for pinned ones; the patch presses free ones only).
 
     κ_i = mean over neighbours j of (n_i − n_j)·(X_i − X_j)/|X_i − X_j|² (1/R on a sphere of
     radius R, positive where convex)."""
@@ -114,9 +124,10 @@ def vertex_normals_curvature(X: np.ndarray, faces: np.ndarray, edges: np.ndarray
         np.add.at(cnt, i, 1)
         np.add.at(cnt, j, 1)
     kap = np.divide(kap, cnt, out=np.zeros(n), where=cnt > 0)
-    out = np.zeros((n, 5))
+    out = np.zeros((n, 6))
     out[:, 0:3] = vn
     out[:, 3] = kap
+    out[:, 5] = 1.0
     return out
 
 
@@ -223,6 +234,52 @@ def _closest_on_list(X, faces, flist, nf, px, py, pz, ox, oy, oz, lim):
 
 
 @njit(cache=True, nogil=True)
+def _inside_rest_body(X, faces, cst, px, py, pz, l_max):
+    """Whether p lies inside the closed rest surface (parity of the crossings of the ray from p
+    along +x; its origin nudged off the axes by 1e-9 of the body so that it meets no edge or
+    vertex exactly). The answer is cached in ``cst`` with the radius d_v − l_max around p (d_v
+    the distance to the nearest surface vertex: no surface point is closer), within which it
+    cannot change: O(F) once, then O(1) while the device stays in that ball."""
+    if cst[C_IN_R] >= 0.0:
+        dc2 = (px - cst[C_IN_C]) ** 2 + (py - cst[C_IN_C + 1]) ** 2 + (pz - cst[C_IN_C + 2]) ** 2
+        if dc2 < cst[C_IN_R] * cst[C_IN_R]:
+            return cst[C_INSIDE] != 0.0
+    qy = py + 1.234567e-9 * (1.0 + abs(py))
+    qz = pz + 2.718281e-9 * (1.0 + abs(pz))
+    crossings = 0
+    dv2 = math.inf
+    for t in range(faces.shape[0]):
+        ia, ib, ic = faces[t, 0], faces[t, 1], faces[t, 2]
+        for j in (ia, ib, ic):
+            d2 = (X[j, 0] - px) ** 2 + (X[j, 1] - py) ** 2 + (X[j, 2] - pz) ** 2
+            if d2 < dv2:
+                dv2 = d2
+        ya, yb, yc = X[ia, 1] - qy, X[ib, 1] - qy, X[ic, 1] - qy
+        if (ya > 0.0 and yb > 0.0 and yc > 0.0) or (ya < 0.0 and yb < 0.0 and yc < 0.0):
+            continue
+        za, zb, zc = X[ia, 2] - qz, X[ib, 2] - qz, X[ic, 2] - qz
+        if (za > 0.0 and zb > 0.0 and zc > 0.0) or (za < 0.0 and zb < 0.0 and zc < 0.0):
+            continue
+        # 2-D barycentrics of (qy, qz) in the face's (y, z) projection
+        w0 = yb * zc - yc * zb
+        w1 = yc * za - ya * zc
+        w2 = ya * zb - yb * za
+        if not ((w0 >= 0.0 and w1 >= 0.0 and w2 >= 0.0) or (w0 <= 0.0 and w1 <= 0.0 and w2 <= 0.0)):
+            continue
+        den = w0 + w1 + w2
+        if den == 0.0:
+            continue
+        xh = (w0 * X[ia, 0] + w1 * X[ib, 0] + w2 * X[ic, 0]) / den
+        if xh > px:
+            crossings += 1
+    inside = (crossings & 1) == 1
+    cst[C_IN_C], cst[C_IN_C + 1], cst[C_IN_C + 2] = px, py, pz
+    cst[C_IN_R] = math.sqrt(dv2) - l_max
+    cst[C_INSIDE] = 1.0 if inside else 0.0
+    return inside
+
+
+@njit(cache=True, nogil=True)
 def _set_foot(X, faces, ct_v, cst, t, u, v, w):
     ia, ib, ic = faces[t, 0], faces[t, 1], faces[t, 2]
     cst[C_FACE] = t
@@ -292,11 +349,31 @@ def closed_patch(X, faces, ct_v, ct_q, flist, cst, c, r, vmax, wacq, dmax, a_min
         cst[C_DVEL] = 0.0
         cst[C_TARGET] = 0.0
         cst[C_MODE] = 0.0
+        cst[C_TPREV] = 0.0
     else:
         fx0, fy0, fz0 = cst[C_FOOT], cst[C_FOOT + 1], cst[C_FOOT + 2]
+        n0x, n0y, n0z = cst[C_NORMAL], cst[C_NORMAL + 1], cst[C_NORMAL + 2]
+        # a device whose centre is off the tool's reach of the foot may have left the body (out of
+        # the far side, teleported away): once its centre is outside the rest body the proxy lets
+        # go, and the next substep meets the body afresh where the device now is (if it touches)
+        if (cx - fx0) ** 2 + (cy - fy0) ** 2 + (cz - fz0) ** 2 > (r + l_max) ** 2:
+            if not _inside_rest_body(X, faces, cst, cx, cy, cz, l_max):
+                cst[C_ACTIVE] = 0.0
+                cst[C_DEPTH] = 0.0
+                cst[C_DVEL] = 0.0
+                cst[C_MODE] = 0.0
+                cst[C_TPREV] = 0.0
+                cst[C_LAST], cst[C_LAST + 1], cst[C_LAST + 2] = cx, cy, cz
+                return 0, 0.0, 1.0, empty
+        # the foot follows the device's motion *along* the surface: the closest surface point to
+        # the device's projection on the tangent plane at the foot, not to the device itself.
+        # (The closest point to a device pushed past a sphere's centre is on the far side: the
+        # foot used to slide there, onto the anchored cap, and the body broke.)
+        hn = (cx - fx0) * n0x + (cy - fy0) * n0y + (cz - fz0) * n0z
+        ptx, pty, ptz = cx - hn * n0x, cy - hn * n0y, cz - hn * n0z
         nf = _face_list(X, faces, flist, cst, fx0, fy0, fz0, max(2.0 * l_max + step, a_bound + l_max), margin)
         lim = 2.0 * l_max + step
-        t, u, w1, w2, d2 = _closest_on_list(X, faces, flist, nf, cx, cy, cz, fx0, fy0, fz0, lim)
+        t, u, w1, w2, d2 = _closest_on_list(X, faces, flist, nf, ptx, pty, ptz, fx0, fy0, fz0, lim)
         if t >= 0:
             ia, ib, ic = faces[t, 0], faces[t, 1], faces[t, 2]
             tx = u * X[ia, 0] + w1 * X[ib, 0] + w2 * X[ic, 0]
@@ -324,6 +401,15 @@ def closed_patch(X, faces, ct_v, ct_q, flist, cst, c, r, vmax, wacq, dmax, a_min
     # ---- proxy depth: equal to the device's (≤ δ_max) while it moves in slower than v_max;
     # a jump is re-acquired along a critically damped approach (rate ω), withdrawal is immediate
     tgt = min(max(ddev, 0.0), dmax)
+    if cst[C_FADE] > 0.0:                     # a recovery lets go of the press over 1/ω
+        cst[C_FADE] = max(cst[C_FADE] - h * wacq, 0.0)
+        tgt = min(tgt, cst[C_FADE_D] * cst[C_FADE])
+        if cst[C_FADE] == 0.0:
+            cst[C_ACTIVE] = 0.0
+            cst[C_DEPTH] = 0.0
+            cst[C_DVEL] = 0.0
+            cst[C_TPREV] = 0.0
+            return 0, 0.0, 1.0, empty
     de = cst[C_DEPTH]
     if tgt <= de:
         de = tgt
@@ -344,6 +430,7 @@ def closed_patch(X, faces, ct_v, ct_q, flist, cst, c, r, vmax, wacq, dmax, a_min
     if de <= 0.0:
         if ddev <= 0.0:
             cst[C_ACTIVE] = 0.0
+        cst[C_TPREV] = 0.0
         return 0, 0.0, 1.0, empty
     # ---- the patch: Hertz-shaped pressure over radius a, lumped to vertices (G, scratch col 4)
     kap = max(kap, -0.5 / r)
@@ -355,6 +442,7 @@ def closed_patch(X, faces, ct_v, ct_q, flist, cst, c, r, vmax, wacq, dmax, a_min
     touched = np.empty(3 * nf, dtype=np.int32)
     nt = 0
     wsum = 0.0
+    wfree = 0.0
     inv_a2 = 1.0 / (a * a)
     for kf in range(nf):
         t = flist[kf]
@@ -385,15 +473,25 @@ def closed_patch(X, faces, ct_v, ct_q, flist, cst, c, r, vmax, wacq, dmax, a_min
             wq = area * ct_q[q, 3] * math.sqrt(1.0 - s2)
             wsum += wq
             for jj, bb in ((ja, b0), (jb, b1), (jc, b2)):
+                if ct_v[jj, 5] == 0.0:
+                    continue                           # pinned: the mount carries its share
                 if ct_v[jj, 4] == 0.0:
                     touched[nt] = jj
                     nt += 1
                 ct_v[jj, 4] += wq * bb
-    if wsum <= 0.0:
+                wfree += wq * bb
+    if wfree <= 0.0 or wsum <= 0.0:
         for k in range(nt):
             ct_v[touched[k], 4] = 0.0
+        cst[C_TPREV] = 0.0
         return 0, 0.0, 1.0, empty
-    return nt, target, wsum, touched
+    # Pins: the anchored part of the patch is the mount, which does not indent. The constraint
+    # is put on the free vertices alone, with their weights renormalised (G_i = w_i / Σ_free w)
+    # and the target scaled by the free fraction φ = Σ_free w / Σ w. Kept on all the vertices
+    # (the old form, Σ_all G_i u_i = T), the free ones had to indent by T/φ: 0.4 m at φ = 0.01,
+    # which inverted the tetrahedra at the cap's rim and blew the body up.
+    target *= wfree / wsum
+    return nt, target, wfree, touched
 
 
 @njit(cache=True, nogil=True)
@@ -408,6 +506,8 @@ def closed_contact(x, v, X, inv_mass, faces, ct_v, ct_q, flist, cst, c, r, kt, v
     nt, target, wsum, touched = closed_patch(X, faces, ct_v, ct_q, flist, cst, c, r, vmax, wacq, dmax,
                                              a_min, l_max, bbox, h)
     if nt == 0:
+        cst[C_FRESH] = 1.0
+        cst[C_OFF] = 0.0
         return 0.0, 0.0, 0.0
     nx, ny, nz = cst[C_NORMAL], cst[C_NORMAL + 1], cst[C_NORMAL + 2]
     # ---- constraint projection
@@ -418,6 +518,17 @@ def closed_contact(x, v, X, inv_mass, faces, ct_v, ct_q, flist, cst, c, r, kt, v
         g = ct_v[i, 4] / wsum
         un += g * ((X[i, 0] - x[i, 0]) * nx + (X[i, 1] - x[i, 1]) * ny + (X[i, 2] - x[i, 2]) * nz)
         wm += g * g * inv_mass[i]
+    # A touch meets the body where it is: a patch still bulging out (springing back from an
+    # earlier press) is not slammed back to T in one substep (an impact m·Δu/h², 19 N measured)
+    # but pushed from its own surface toward T with the re-acquisition's time constant 1/ω.
+    if cst[C_FRESH] != 0.0:
+        cst[C_FRESH] = 0.0
+        cst[C_OFF] = min(un - target, 0.0)
+    else:
+        cst[C_OFF] *= max(1.0 - h * wacq, 0.0)
+        if cst[C_OFF] > -1e-3 * dmax:
+            cst[C_OFF] = 0.0
+    target += cst[C_OFF]
     fx, fy, fz = 0.0, 0.0, 0.0
     viol = un - target
     if viol < 0.0 and wm > 0.0:
@@ -434,6 +545,12 @@ def closed_contact(x, v, X, inv_mass, faces, ct_v, ct_q, flist, cst, c, r, kt, v
             v[i, 2] -= s * nz / h
         fmag = dl / (h * h)
         fx, fy, fz = fmag * nx, fmag * ny, fmag * nz
+        # the tool's work on the body: its force times the rise of the constrained indentation
+        # (the patch is held at T, so it moves with T); a fall is the body pushing back (≤ 0,
+        # left out: the budget is an upper bound on what came in)
+        if target > cst[C_TPREV]:
+            cst[C_WORK] += fmag * (target - cst[C_TPREV])
+    cst[C_TPREV] = target
     for k in range(nt):
         ct_v[touched[k], 4] = 0.0
     return fx, fy, fz
@@ -462,7 +579,9 @@ def open_contact(x, v, inv_mass, faces, cst, c, r, kt, vmax, l_max, h):
     n = x.shape[0]
     p = cst[C_FOOT:C_FOOT + 3]
     reach = r + 2.0 * l_max
-    if cst[C_HAS_PROXY] == 0.0:
+    p0x, p0y, p0z = p[0], p[1], p[2]
+    fresh = cst[C_HAS_PROXY] == 0.0
+    if fresh:
         p[0], p[1], p[2] = c[0], c[1], c[2]
         cst[C_HAS_PROXY] = 1.0
     else:
@@ -523,5 +642,10 @@ def open_contact(x, v, inv_mass, faces, cst, c, r, kt, vmax, l_max, h):
         fy -= fmag * uy
         fz -= fmag * uz
         active = True
+    # the tool's work on the cloth: −F·Δp, the force on the body times the proxy's motion
+    if active and not fresh:
+        wk = -(fx * (p[0] - p0x) + fy * (p[1] - p0y) + fz * (p[2] - p0z))
+        if wk > 0.0:
+            cst[C_WORK] += wk
     cst[C_ACTIVE] = 1.0 if active else 0.0
     return fx, fy, fz

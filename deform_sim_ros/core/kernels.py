@@ -20,7 +20,7 @@ import numpy as np
 from numba import njit
 
 from .fem import fem_forces
-from .contact import C_ACTIVE, C_HAS_PROXY, C_LAST, C_LIST_N, closed_contact, open_contact
+from .contact import C_ACTIVE, C_HAS_PROXY, C_IN_R, C_LAST, C_LIST_N, closed_contact, open_contact
 
 # --- prm indices -----------------------------------------------------------------------------
 P_G = 0            # gravity vector g (3), m/s²
@@ -223,6 +223,7 @@ def contact_pass(x, v, X, inv_mass, faces, ct_v, ct_q, flist, cst, prm, flg, h):
         cst[C_HAS_PROXY] = 0.0
         cst[C_LIST_N] = -1.0
         cst[C_LAST] = math.nan
+        cst[C_IN_R] = -1.0
         return 0.0, 0.0, 0.0
     c = prm[P_PROBE:P_PROBE + 3]
     if flg[F_CLOSED] != 0:

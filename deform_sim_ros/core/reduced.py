@@ -1225,6 +1225,7 @@ class ReducedSimulation(Simulation):
                 cst[C_ACTIVE] = 0.0
                 cst[kn.C_LIST_N] = -1.0
                 cst[kn.C_LAST] = math.nan
+                cst[kn.C_IN_R] = -1.0
             fvec = np.empty((max(nt, 1), 3))
             with self._col_lock:                          # a prefetch thread may be appending columns
                 force, e_res = modal_update(z, zd, self._trans, self._U3, self._S3, touched, nt, self._ct_v, wsum,

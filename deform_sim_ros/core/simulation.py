@@ -15,7 +15,7 @@ import numpy as np
 from . import kernels as kn
 from .constraints import select_pins
 from .errors import SceneError, SimulationDiverged
-from .contact import C_ACTIVE, C_DEPTH, C_DVEL, C_FOOT, C_LAST, C_LIST_N, C_MODE, C_NORMAL, C_SIZE, PATCH_EDGES, quadrature, vertex_normals_curvature
+from .contact import C_ACTIVE, C_FRESH, C_IN_R, C_DEPTH, C_DVEL, C_FOOT, C_LAST, C_LIST_N, C_MODE, C_NORMAL, C_SIZE, PATCH_EDGES, quadrature, vertex_normals_curvature
 from .grid import grid_faces, grid_positions, grid_springs
 from .icosphere import icosphere
 from .integrators import EXPLICIT, ImplicitEuler
@@ -54,6 +54,8 @@ class State:
             self.contact = np.zeros(C_SIZE)
             self.contact[C_LIST_N] = -1.0
             self.contact[C_LAST] = np.nan
+            self.contact[C_IN_R] = -1.0
+            self.contact[C_FRESH] = 1.0
 
     def copy(self) -> "State":
         return State(self.x.copy(), self.v.copy(), self.steps, self.probe.copy(), self.contact.copy(),
@@ -244,8 +246,9 @@ class Simulation:
             prm[kn.P_LM] = self._model.lam + self._model.mu
         self._prm, self._flg = prm, flg
         n = len(self._X)
-        ct_v = np.zeros((n, 5))
+        ct_v = np.zeros((n, 6))
         ct_v[:self.n_surface] = vertex_normals_curvature(Xs, self._faces, self.edges)
+        ct_v[self.pinned, 5] = 0.0               # the patch presses free vertices only
         self._ct_v = ct_v
         self._ct_q = quadrature(4)
         self._flist = np.zeros(len(self._faces), dtype=np.int32)
