@@ -188,15 +188,21 @@ def test_a_blow_up_never_reaches_the_wire_and_the_node_keeps_running(launch, gra
     rig = SimRig(graph)
     rig.connected(p)
     rig.hold(TOP - 0.005, 1.0)
-    wait_until(lambda: rig.status() is not None and rig.status().level == DiagnosticStatus.ERROR,
-               30, what="ERROR in diagnostics")
+    wait_until(lambda: rig.status() is not None and rig.status().level == DiagnosticStatus.WARN
+               and "recovered" in rig.status().message, 30, what="WARN (recovered) in diagnostics")
     v = _values(rig.status())
-    assert int(v["diverged_steps"]) > 0 and "diverged" in v["last_divergence"]
+    assert int(v["diverged_steps"]) > 0 and "diverged" in v["last_divergence"] and int(v["recoveries"]) > 0
     n = len(rig.wrench)
     wait_until(lambda: len(rig.wrench) > n + 200, 30, what="wrenches after the blow-up")   # still running
     f = np.array([[m.wrench.force.x, m.wrench.force.y, m.wrench.force.z] for _, m in graph.snapshot(rig.wrench)])
     assert np.all(np.isfinite(f)) and np.linalg.norm(f, axis=1).max() <= 20.0 + 1e-9
     assert "diverged" in p.text()                               # logged with its cause
+    # never a stuck clamp: with the tool 5 cm clear of the body the wrench is zero
+    rig.hold(TOP + 0.05, 1.0)
+    n = len(rig.wrench)
+    wait_until(lambda: len(rig.wrench) > n + 300, 30, what="wrenches with the tool clear")
+    f = np.array([[m.wrench.force.x, m.wrench.force.y, m.wrench.force.z] for _, m in graph.snapshot(rig.wrench)[-100:]])
+    assert np.all(f == 0.0)
     _stop_cleanly(p)
 
 

@@ -309,10 +309,11 @@ def test_a_snapshot_is_never_taken_from_a_state_whose_energy_grew():
     x0, v0 = a.initial()
     sim.set_state(State(x0, v0, 0, np.zeros(3)))
     e0 = sim.energy()
-    sim._energy_ref = (e0, e0)
-    sim._state.v[:] *= 100.0                               # energy × 1e4, far past the allowance
-    sim._snapshot()
+    sim._state.v[:] *= 100.0                               # energy × 1e4, far past the budget
+    with pytest.raises(SimulationDiverged, match="energy grew"):
+        sim._snapshot()                                    # a failed verification is a divergence
     assert sim._good.steps == 0 and np.array_equal(sim._good.v, v0)
+    assert np.array_equal(sim.velocities, v0)              # ... and the body went back to it
 
 
 def test_forward_euler_on_a_hanging_cloth_is_stopped_with_its_cause_before_it_blows_up():

@@ -17,10 +17,12 @@ lift it). After the last leg the tool is removed and the body is left alone ``SE
 Per path it measures: the number of :class:`SimulationDiverged` raised; the largest probe force
 against the quasi-static force of the proxy's deepest allowed press (:class:`QuasiStatic`: the
 constraint's T at δ = δ_max over the body's static compliance gᵀ K⁻¹ g, K the linear stiffness
-on the free DOFs), the largest such force at the feet the proxy has held on the path so far
-(ratio ≤ ``FORCE_RATIO`` = 1.5 expected: a body that springs back against the proxy may push
-harder than the quasi-static press where it now stands, e.g. over the anchor, never harder than
-a full press where it pressed);
+on the free DOFs): the largest of that force at the scene's reference press (its topmost free
+vertex) and at the feet the proxy has held on the path so far (ratio ≤ ``FORCE_RATIO`` = 1.5
+expected). Per foot the dynamic force can exceed the local full press: a body that springs back
+against the proxy over the anchor, or sphere_fem pressed at its equator over about half the
+period of its rocking mode (ω ≈ 30 rad/s, damping ratio ≈ 8 %): 1.6× the local press there,
+0.8× the top's;
 and the largest distance of a vertex from rest ``SETTLE_S`` after the tool left (≤ 1 mm
 expected; for a body under gravity "rest" is the same body left alone as long without a tool).
 ``deform-sim fuzz-contact --scene S --paths N --seed K`` prints these counts.
@@ -111,6 +113,23 @@ class QuasiStatic:
         self._lu = spla.splu(-K.tocsc())
         self._dof = -np.ones(len(sim.pinned), dtype=np.int64)
         self._dof[~sim.pinned] = np.arange(int((~sim.pinned).sum()))
+
+    def reference(self) -> float:
+        """F_qs of the scene's reference press: at the topmost free surface vertex (the shipped
+        scenes are pressed from above; cloth: :attr:`_open`)."""
+        if not self.closed:
+            return self._open
+        sim = self.sim
+        X = np.asarray(sim.rest_positions)[:sim.n_surface]
+        free = np.flatnonzero(~sim.pinned[:sim.n_surface])
+        j = int(free[np.argmax(X[free, 2])])
+        best = 0.0
+        for f, tri in enumerate(sim.faces):
+            if j in tri:
+                b = [0.0, 0.0, 0.0]
+                b[list(tri).index(j)] = 1.0
+                best = max(best, self.at_foot(f, b))
+        return best
 
     def at_foot(self, face: int, bary=(1 / 3, 1 / 3, 1 / 3)) -> float:
         """F_qs (N) with the foot at barycentrics ``bary`` of ``face`` (cached on a 1/8 grid)."""
@@ -279,7 +298,7 @@ def run_path(sim, path: ToolPath, qs: QuasiStatic | None = None, rest=None) -> P
     fmax = 0.0
     ratio = 0.0
     rec0 = getattr(sim, "recoveries", 0)
-    qmax = 0.0                # the largest F_qs at the feet the proxy has held on this path
+    qmax = qs.reference()     # the largest F_qs at the feet held on this path, or the top's press
     for leg in path.legs:
         k = max(int(round(leg.duration / dt)), 1)
         for i in range(k):
@@ -307,8 +326,32 @@ def run_path(sim, path: ToolPath, qs: QuasiStatic | None = None, rest=None) -> P
         div += 1
     x = np.asarray(sim.positions)
     ref = np.asarray(sim.rest_positions) if rest is None else rest
+    if sim.scene.pole is not None:
+        x = align_about_pole(x, ref, sim.scene.pole.axis_xy)
     err = float(np.max(np.linalg.norm(x - ref, axis=1)))
     return PathResult(path.kind, path.speed, div, fmax, ratio, err, getattr(sim, "recoveries", 0) - rec0)
+
+
+def path_steps(path: ToolPath, dt: float) -> int:
+    """Steps :func:`run_path` takes along ``path`` (before the SETTLE_S without the tool)."""
+    return sum(max(int(round(leg.duration / dt)), 1) for leg in path.legs)
+
+
+def align_about_pole(x, ref, axis_xy):
+    """x turned about the vertical pole axis (through ``axis_xy``) onto ref (least squares).
+
+    A cloth hung from a vertical pole has a neutral mode: gravity does not restore a turn about
+    the pole, so a flag pushed round it rests turned. Its shape is what returns to rest."""
+    o = np.array([axis_xy[0], axis_xy[1], 0.0])
+    a, b = x - o, ref - o
+    num = float(np.sum(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]))
+    den = float(np.sum(a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1]))
+    th = math.atan2(num, den)
+    c, s_ = math.cos(th), math.sin(th)
+    out = a.copy()
+    out[:, 0] = c * a[:, 0] - s_ * a[:, 1]
+    out[:, 1] = s_ * a[:, 0] + c * a[:, 1]
+    return out + o
 
 
 def rest_reference(sim, seconds: float) -> np.ndarray | None:
@@ -336,7 +379,7 @@ def fuzz(scene, n: int, seed: int, max_leg_s: float = math.inf, kinds=KINDS, pro
         if sim.scene.forces.gravity is not None:
             # a cloth under gravity never stops swinging from its start: rest is the untouched
             # body at the same time (same steps, no tool)
-            rest = rest_reference(sim, p.duration + SETTLE_S)
+            rest = rest_reference(sim, path_steps(p, sim.dt) * sim.dt + SETTLE_S)
         res = run_path(sim, p, qs, rest)
         results.append(res)
         if progress:
@@ -350,5 +393,7 @@ def fuzz(scene, n: int, seed: int, max_leg_s: float = math.inf, kinds=KINDS, pro
         "max_force_ratio": max((r.force_ratio for r in results), default=0.0),
         "max_rest_error_m": max((r.rest_error for r in results), default=0.0),
         "max_force_n": max((r.force_max for r in results), default=0.0),
+        # the guard's largest E / budget on a verified snapshot (1 would be a false alarm)
+        "guard_worst": float(getattr(getattr(sim, "_guard", None), "worst", 0.0)),
     }
     return results, summary

@@ -80,7 +80,8 @@ C_FADE = 31       # recovery after a divergence: fraction of the press left (1 �
 C_FADE_D = 32     # closed: the proxy depth when the fade began, m
 C_OFF = 33        # closed: offset of the constraint from T (≤ 0, m): the body's own surface at the touch
 C_FRESH = 34      # closed: 1 until the first substep that presses after a release
-C_SIZE = 35
+C_REFF = 35       # open: the proxy's radius now (m): grows back to r at v_max after a start inside
+C_SIZE = 36
 
 PATCH_EDGES = 1.5      # a_min in mean rest edge lengths (measured choice: README, "Probe contact")
 HERTZ_MEAN = 0.8       # pressure-weighted mean indentation / δ under Hertz's pressure
@@ -595,9 +596,29 @@ def open_contact(x, v, inv_mass, faces, cst, c, r, kt, vmax, l_max, h):
         else:
             p[0], p[1], p[2] = c[0], c[1], c[2]
     near = np.empty(n, dtype=np.bool_)
+    r_prev = cst[C_REFF]
     if not _mark_near(x, near, p[0], p[1], p[2], reach):
         cst[C_ACTIVE] = 0.0
+        cst[C_REFF] = r
         return 0.0, 0.0, 0.0
+    # a proxy that starts in the cloth (a tool placed or teleported onto it) does not slam it out
+    # in one substep (r/h = 20 m/s): its radius starts at the gap to the nearest face and grows
+    # back to r at v_max, as a closed body's proxy presses in
+    if fresh:
+        r_prev = r
+        for t in range(faces.shape[0]):
+            ia, ib, ic = faces[t, 0], faces[t, 1], faces[t, 2]
+            if near[ia] or near[ib] or near[ic]:
+                u, w1, w2 = closest_on_triangle(x[ia], x[ib], x[ic], p[0], p[1], p[2])
+                dq = math.sqrt((u * x[ia, 0] + w1 * x[ib, 0] + w2 * x[ic, 0] - p[0]) ** 2
+                               + (u * x[ia, 1] + w1 * x[ib, 1] + w2 * x[ic, 1] - p[1]) ** 2
+                               + (u * x[ia, 2] + w1 * x[ib, 2] + w2 * x[ic, 2] - p[2]) ** 2)
+                r_prev = min(r_prev, dq)
+        cst[C_REFF] = r_prev
+    else:
+        cst[C_REFF] = min(r, max(r_prev, 0.0) + vmax * h)
+    r_full = r
+    r = cst[C_REFF]
     alpha = 1.0 / (kt * h * h) if kt > 0.0 else 0.0
     fx, fy, fz = 0.0, 0.0, 0.0
     active = False
@@ -625,12 +646,21 @@ def open_contact(x, v, inv_mass, faces, cst, c, r, kt, vmax, l_max, h):
             if nn <= 0.0:
                 continue
             ux, uy, uz = ux / nn, uy / nn, uz / nn
-        wm = u * u * inv_mass[ia] + w1 * w1 * inv_mass[ib] + w2 * w2 * inv_mass[ic]
-        if wm <= 0.0:
-            continue
-        dl = (r - dist) / (wm + alpha)
+        # pins: the face's pinned corners are the mount; the correction goes to the free ones
+        # with their weights renormalised and the depth scaled by their share φ (as for closed
+        # bodies: on all three, a free corner of weight w had to move (r − dist)/w)
+        phi = 0.0
         for vi, wi in ((ia, u), (ib, w1), (ic, w2)):
-            s = wi * inv_mass[vi] * dl
+            if inv_mass[vi] > 0.0:
+                phi += wi
+        if phi <= 0.0:
+            continue
+        wm = 0.0
+        for vi, wi in ((ia, u), (ib, w1), (ic, w2)):
+            wm += (wi / phi) ** 2 * inv_mass[vi]
+        dl = phi * (r - dist) / (wm + alpha)
+        for vi, wi in ((ia, u), (ib, w1), (ic, w2)):
+            s = (wi / phi) * inv_mass[vi] * dl
             x[vi, 0] += s * ux
             x[vi, 1] += s * uy
             x[vi, 2] += s * uz
@@ -645,7 +675,10 @@ def open_contact(x, v, inv_mass, faces, cst, c, r, kt, vmax, l_max, h):
     # the tool's work on the cloth: −F·Δp, the force on the body times the proxy's motion
     if active and not fresh:
         wk = -(fx * (p[0] - p0x) + fy * (p[1] - p0y) + fz * (p[2] - p0z))
+        wk += math.sqrt(fx * fx + fy * fy + fz * fz) * max(r - r_prev, 0.0)   # the radius growing
         if wk > 0.0:
             cst[C_WORK] += wk
+    if r_full < 0.0:
+        return 0.0, 0.0, 0.0
     cst[C_ACTIVE] = 1.0 if active else 0.0
     return fx, fy, fz

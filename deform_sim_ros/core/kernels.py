@@ -20,7 +20,7 @@ import numpy as np
 from numba import njit
 
 from .fem import fem_forces
-from .contact import C_ACTIVE, C_HAS_PROXY, C_IN_R, C_LAST, C_LIST_N, closed_contact, open_contact
+from .contact import C_ACTIVE, C_HAS_PROXY, C_IN_R, C_LAST, C_LIST_N, C_TPREV, C_WORK, closed_contact, open_contact  # noqa: F401
 
 # --- prm indices -----------------------------------------------------------------------------
 P_G = 0            # gravity vector g (3), m/s²

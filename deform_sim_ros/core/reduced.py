@@ -814,6 +814,7 @@ class ReducedSimulation(Simulation):
     modal coordinates (``State.modal`` = [z, ż]) and the last patch load (``State.patch``)."""
 
     method_name = "modal_exact"
+    _guard_at_init = False          # the guard's energy needs the modal state: anchored below
 
     def __init__(self, scene, progress: bool = True, use_cache: bool = True):
         self._progress, self._use_cache = progress, use_cache
@@ -879,6 +880,8 @@ class ReducedSimulation(Simulation):
             st.patch = None
         self._good = self._state.copy()
         self._x_step = -1
+        from .guard import EnergyBudget
+        self._guard = EnergyBudget(self)
         self.setup_s = time.perf_counter() - t0
 
     # read-only or rebuildable: a copy shares them (the LU is not copied: a copy that needs
@@ -1232,14 +1235,17 @@ class ReducedSimulation(Simulation):
                                             cst[C_NORMAL:C_NORMAL + 3], target, kt, STEP_COMPLIANCE, self._res_start,
                                             self._res_len, self._res_rows, self._res_blk, self._wpos, fvec, self._X)
             if force > 0.0:
+                if target > cst[kn.C_TPREV]:            # the tool's work (core/guard.py)
+                    cst[kn.C_WORK] += force * (target - cst[kn.C_TPREV])
                 st.patch = (touched[:nt].copy(), fvec[:nt], e_res)
                 st.probe[:] = force * cst[C_NORMAL:C_NORMAL + 3]
             else:
                 st.patch = None
                 st.probe[:] = 0.0
+            cst[kn.C_TPREV] = target if nt else 0.0
         if not (np.all(np.isfinite(z)) and np.all(np.isfinite(zd))):
             t = (st.steps + n) * self.dt
-            self._restore()
+            self._restore("non-finite modal coordinates", t)
             from .errors import SimulationDiverged
             raise SimulationDiverged("non-finite modal coordinates", t)
         st.steps += n
@@ -1257,6 +1263,7 @@ class ReducedSimulation(Simulation):
             st.modal[row] = np.einsum("iar,ia->r", self._U3, d * f)
         st.patch = None
         self._x_step = -1
+        self._guard.anchor(self)
         self._snapshot()
 
     # ------------------------------------------------------------------ reconstruction
@@ -1320,8 +1327,8 @@ class ReducedSimulation(Simulation):
         super().reset()
         self._x_step = -1
 
-    def _restore(self):
-        super()._restore()
+    def _restore(self, cause: str = "divergence", t=None):
+        super()._restore(cause, t)
         self._x_step = -1
 
     def _is_good(self) -> bool:

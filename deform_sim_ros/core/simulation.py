@@ -21,12 +21,11 @@ from .icosphere import icosphere
 from .integrators import EXPLICIT, ImplicitEuler
 from .model import BodyGeometry, build_elastic_model
 from .scene import Scene, load_scene
+from .guard import EnergyBudget
 from .stability import dt_max, omega_max
 from .topology import edges_from_faces, longest_edge
 
-SNAPSHOT_EVERY = 16     # steps between saved "last good" states
-ENERGY_CHECK_EVERY = 64 # steps between energy-growth checks (when nothing feeds energy in)
-ENERGY_GROWTH = 10.0    # growth beyond this many energy scales with no input is a blow-up
+SNAPSHOT_EVERY = 16     # steps between verified snapshots (core/guard.py: the energy budget)
 ADAPT_WORK = 160        # substeps of work per re-estimate (4 iterations ≈ 4 force passes: ≈ 2.5 %)
 ADAPT_EVERY = (8, 128)  # steps between re-estimates: ADAPT_WORK / substeps, clamped to this range
 ADAPT_ITERS = 4         # warm-started power iterations per re-estimate
@@ -94,6 +93,8 @@ def _vertex_areas(x, faces, n=None):
 class Simulation:
     """A body from a scene, stepped with the scene's integrator. See docs/architecture.md."""
 
+    _guard_at_init = True
+
     def __new__(cls, scene=None, *args, **kwargs):
         """A scene with ``model.reduction`` builds a :class:`.reduced.ReducedSimulation`."""
         if cls is Simulation and scene is not None and load_scene(scene).model.reduction is not None:
@@ -117,14 +118,8 @@ class Simulation:
         self._since_snapshot = 0
         self._explicit_code = EXPLICIT.get(self.method, -1)
         self._update_kernel_tail()
-        # energy-growth guard: only when nothing feeds energy in (no wind; probe still or absent)
-        wind = scene.forces.drag is not None and any(w != 0.0 for w in scene.forces.wind)
-        self._energy_guard = scene.integrator.energy_guard and not wind
-        self._energy_ref = None
-        self._since_energy = 0
-        self._gravity_scale = 0.0
-        if scene.forces.gravity is not None:
-            self._gravity_scale = float(np.sum(self._mass)) * float(np.linalg.norm(scene.forces.gravity)) * self.size
+        # the divergence guard (core/guard.py): a reduced model anchors it once its modes exist
+        self._guard = EnergyBudget(self) if self._guard_at_init else None
 
     def _update_kernel_tail(self):
         st, u = self._state, self._model
@@ -494,8 +489,6 @@ class Simulation:
     def set_probe(self, center, radius: float | None = None) -> None:
         """Place the spherical tool (centre in m, world frame) for the next steps; None removes it."""
         if center is None:
-            if self._flg[kn.F_PROBE]:
-                self._energy_ref = None
             self._flg[kn.F_PROBE] = 0
             return
         if self.scene.contact is None:
@@ -503,8 +496,6 @@ class Simulation:
         c = np.asarray(center, dtype=np.float64)
         if c.shape != (3,) or not np.all(np.isfinite(c)):
             raise ValueError(f"probe centre: got {center!r}; allowed: three finite numbers (m)")
-        if self._flg[kn.F_PROBE] == 0 or not np.array_equal(c, self._prm[kn.P_PROBE:kn.P_PROBE + 3]):
-            self._energy_ref = None                # the tool moved: it can do work on the body
         self._prm[kn.P_PROBE:kn.P_PROBE + 3] = c
         if radius is not None:
             if not (math.isfinite(radius) and radius > 0):
@@ -545,33 +536,25 @@ class Simulation:
     def step(self, n: int = 1) -> None:
         """Advance ``n`` steps of ``dt`` (each of ``substeps`` substeps).
 
-        Raises :class:`SimulationDiverged` (after restoring the last good state, at most
-        ``SNAPSHOT_EVERY`` steps old, or the state at the start of this call) when positions
-        become non-finite or leave ten body sizes, or — with ``integrator.energy_guard`` and
-        nothing feeding energy in (no wind, the probe still or absent) — when the energy grows by
-        more than ``ENERGY_GROWTH`` energy scales (checked every ``ENERGY_CHECK_EVERY`` steps).
+        Every ``SNAPSHOT_EVERY`` steps the state is verified (:mod:`.guard`: finite, bounded, and
+        its energy within what the work done on the body explains) and kept as the snapshot to
+        return to. Raises :class:`SimulationDiverged` when positions become non-finite or leave
+        ten body sizes, or a state fails that budget; the body has then been restored
+        (:meth:`_restore`: the last verified snapshot, or rest after repeated divergences, the
+        proxy letting go of its press over ``contact.reacquire_time``) and can be stepped on.
         With :attr:`adaptive_bound`, every :attr:`adapt_every` steps the stiffest mode is re-estimated
         on the current state and ``substeps``, ``h``, ``dt_bound`` and ``omega_max`` follow it
         (:meth:`_configure_adaptive`).
         """
-        if self._since_snapshot >= SNAPSHOT_EVERY:
-            self._snapshot()
-        if not self._energy_guard and not self.adaptive_bound:
-            return self._advance(n)
         target = self._state.steps + n
         while self._state.steps < target:
-            k = target - self._state.steps
-            if self._energy_guard:
-                k = min(k, ENERGY_CHECK_EVERY - self._since_energy)
+            if self._since_snapshot >= SNAPSHOT_EVERY:
+                self._snapshot()
+            k = min(target - self._state.steps, SNAPSHOT_EVERY - self._since_snapshot)
             if self.adaptive_bound:
                 k = min(k, self.adapt_every - self._since_adapt)
             try:
                 self._advance(k)
-                if self._energy_guard:
-                    self._since_energy += k
-                    if self._since_energy >= ENERGY_CHECK_EVERY:
-                        self._since_energy = 0
-                        self._check_energy()
             except SimulationDiverged as exc:
                 if not self._recover(exc):
                     raise
@@ -598,24 +581,6 @@ class Simulation:
                              f"with {self.substeps} substeps")
         return True
 
-    def _check_energy(self):
-        """Stop when the energy grew far beyond its scale while nothing fed energy in."""
-        cst = self._state.contact
-        if cst[C_ACTIVE] and (cst[C_MODE] or cst[C_DVEL]):
-            self._energy_ref = None           # the proxy is still moving in: it does work
-            return
-        e = self.energy()
-        if self._energy_ref is None:
-            scale = abs(e) + self.kinetic_energy() + abs(self.elastic_energy()) + self._gravity_scale + 1e-9
-            self._energy_ref = (e, scale)
-            return
-        e0, scale = self._energy_ref
-        if e - e0 > ENERGY_GROWTH * scale:
-            t = self.time
-            self._restore()
-            raise SimulationDiverged(f"energy grew from {e0:.4g} J to {e:.4g} J with no energy input "
-                                     f"({self.method}, h={self.h:g} s)", t)
-
     def _advance(self, n):
         st = self._state
         if self._implicit is None:
@@ -624,35 +589,55 @@ class Simulation:
             status, done = self._implicit.advance(n)
         if status != kn.S_OK:
             t = (st.steps + done + 1) * self.dt
-            self._restore()
             cause = "non-finite position (NaN/Inf)" if status == kn.S_NONFINITE else \
                 f"displacement beyond {self._prm[kn.P_DMAX]:.3g} m (ten body sizes)"
-            raise SimulationDiverged(f"{cause} with {self.method}, h={self.h:g} s", t)
+            cause = f"{cause} with {self.method}, h={self.h:g} s"
+            self._restore(cause, t)
+            raise SimulationDiverged(cause, t)
         st.steps += n
         self._since_snapshot += n
 
+    # ------------------------------------------------------------------ the guard (core/guard.py)
     def _is_good(self) -> bool:
-        """A state worth restoring: finite, bounded and — when the energy guard has a reference —
-        not grown beyond it (a guard that restores a blown-up state never recovers)."""
+        """Finite and bounded (the budget is :meth:`.guard.EnergyBudget.verify`)."""
         st = self._state
-        if kn.check_state(st.x, self._X, self._prm[kn.P_DMAX], self._prm) != kn.S_OK or not np.all(np.isfinite(st.v)):
-            return False
-        if self._energy_ref is not None:
-            e0, scale = self._energy_ref
-            if self.energy() - e0 > ENERGY_GROWTH * scale:
-                return False
-        return True
+        return kn.check_state(st.x, self._X, self._prm[kn.P_DMAX], self._prm) == kn.S_OK and bool(np.all(np.isfinite(st.v)))
 
     def _snapshot(self):
-        if self._is_good():
-            self._good = self._state.copy()
+        """Keep the current state as the one to return to, if it is verified; a state that
+        fails the check is a divergence (restored, then SimulationDiverged)."""
         self._since_snapshot = 0
+        why = None if self._is_good() else "non-finite or unbounded state"
+        if why is None and self._guard is not None:
+            why = self._guard.verify(self)
+        if why is None:
+            self._good = self._state.copy()
+            return
+        t = self.time
+        self._restore(why, t)
+        raise SimulationDiverged(why, t)
 
-    def _restore(self):
-        self._state.load(self._good)
+    @property
+    def recoveries(self) -> int:
+        """Divergences recovered from since the simulation was built (each restored the body)."""
+        return 0 if self._guard is None else self._guard.recoveries
+
+    @property
+    def last_recovery(self) -> str:
+        return "" if self._guard is None else self._guard.last_recovery
+
+    def _restore(self, cause: str = "divergence", t: float | None = None):
+        """Back to the last verified snapshot, or to rest after repeated divergences; the proxy
+        lets go of its press over its re-acquisition time (:meth:`.guard.EnergyBudget.recover`)."""
+        steps = self._state.steps
+        if self._guard is not None:
+            where = self._guard.recover(self, cause, self.time if t is None else t)
+            if where == "rest":
+                self._state.steps = steps          # simulated time goes on from where it was
+        else:
+            self._state.load(self._good)
         if self._implicit is not None:
             self._implicit.reset()
-        self._energy_ref = None
         self._since_snapshot = 0
         if kn.check_state(self._state.x, self._X, self._prm[kn.P_DMAX], self._prm) != kn.S_OK:
             self._state.load(self._rest_state)      # never happens with a good snapshot; rest is good
@@ -662,10 +647,11 @@ class Simulation:
         """Back to the scene's initial state, probe removed, time 0."""
         self._state.load(self._rest_state)
         self._good = self._state.copy()
-        self._energy_ref = None
         kn.check_state(self._state.x, self._X, self._prm[kn.P_DMAX], self._prm)
         self._since_snapshot = 0
         self._flg[kn.F_PROBE] = 0
+        if self._guard is not None:
+            self._guard.anchor(self)
         if self._implicit is not None:
             self._implicit.reset()
 
@@ -693,8 +679,9 @@ class Simulation:
         if state.x.shape != self._X.shape or state.v.shape != self._X.shape:
             raise ValueError(f"state: got shapes {state.x.shape}, {state.v.shape}; allowed: {self._X.shape}")
         self._state.load(state)
-        self._energy_ref = None
         kn.check_state(self._state.x, self._X, self._prm[kn.P_DMAX], self._prm)
+        if self._guard is not None:
+            self._guard.anchor(self)              # a state given by the caller is the new reference
         self._snapshot()
 
     # ------------------------------------------------------------------ diagnostics

@@ -59,9 +59,11 @@ diagnostics_rate_hz, spin_window_us, max_stamp_lag_ms and mesh_color_full_scale_
 start-up rules (a refused value keeps the old one); the others are read-only, each with its
 reason in its description.
 
-Safety: a step that diverges (the core raises SimulationDiverged after restoring its last good
-state) is logged, counted and reported as ERROR in /diagnostics, and its wrench is published as
-zero; the node keeps running from the restored state. No wrench with a NaN/Inf component leaves
+Safety: a step that diverges (the core raises SimulationDiverged after restoring its last verified
+state, or rest after repeated ones, with the proxy letting go of its press over its re-acquisition
+time: core/guard.py) is logged once as a warning, counted (``diverged_steps``, ``recoveries``) and
+reported as WARN in /diagnostics for a few seconds; the wrench published is the restored state's,
+which then ramps to zero, and the node keeps running. No wrench with a NaN/Inf component leaves
 the node (replaced by zero, counted) and |force| is clamped to ``max_wrench_n``.
 """
 from __future__ import annotations
@@ -420,7 +422,7 @@ class SimNode(Node):
             sim.step(self.n_sub)
             fx, fy, fz = sim.probe_force
         except self._diverged_error as e:
-            fx = fy = fz = 0.0
+            fx, fy, fz = sim.probe_force          # the restored state's, fading out (core/guard.py)
             diverged = True
             self._diverged(e)
         self.step_time.append(time.perf_counter() - t)
@@ -464,8 +466,9 @@ class SimNode(Node):
         self.n_diverged += 1
         self.last_divergence = str(e)
         self._t_diverged = time.monotonic()
-        self.get_logger().error(f"step {self.step_index + self.n_sub}: {e}; zero wrench published, "
-                                f"continuing from the restored state", throttle_duration_sec=1.0)
+        self.get_logger().warn(f"step {self.step_index + self.n_sub}: {e}; recovered "
+                               f"({getattr(self.sim, 'last_recovery', '')}), the press fades out; "
+                               f"{self.n_diverged} so far")
 
     def _safe_force(self, fx, fy, fz):
         """Finite, |f| ≤ max_wrench_n; (fx, fy, fz, 0, 0, 0)."""
@@ -565,9 +568,12 @@ class SimNode(Node):
         st_ms = self.step_time.percentile([50, 99]) * 1e3
         target = self.p.physics_rate_hz
         st = DiagnosticStatus(name="sim_node: physics", hardware_id=self.p.scene)
-        if now - self._t_diverged < DIVERGED_ERROR_HOLD_S:
-            st.level = DiagnosticStatus.ERROR
-            st.message = f"simulation diverged ({self.n_diverged} steps so far): {self.last_divergence}"
+        if lp.error is not None:
+            st.level, st.message = DiagnosticStatus.ERROR, f"physics loop stopped: {lp.error}"
+        elif now - self._t_diverged < DIVERGED_ERROR_HOLD_S:
+            st.level = DiagnosticStatus.WARN
+            st.message = (f"simulation diverged and recovered ({self.n_diverged} so far): "
+                          f"{getattr(self.sim, 'last_recovery', '') or self.last_divergence}")
         elif lp.error is not None:
             st.level, st.message = DiagnosticStatus.ERROR, f"physics loop stopped: {lp.error}"
         elif self.margin <= 0.0:
@@ -595,6 +601,7 @@ class SimNode(Node):
             "probe_force_n": f"{math.sqrt(sum(c * c for c in self.last_force)):.6f}",
             "peak_force_n": f"{self.peak_force:.6f}",
             "diverged_steps": self.n_diverged, "last_divergence": self.last_divergence,
+            "recoveries": getattr(self.sim, "recoveries", 0),
             "nonfinite_wrenches": self.n_nonfinite, "clamped_wrenches": self.n_clamped,
             "rejected_probe_poses": self.n_bad_pose, "applied_poses": self.n_applied,
             "mesh_rate_hz": f"{mesh_rate:.2f}", "mesh_messages": n_mesh,
