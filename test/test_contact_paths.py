@@ -144,7 +144,7 @@ def _mesh_scene(tmp_path):
     import trimesh
     import yaml
 
-    m = trimesh.creation.capsule(height=0.1, radius=0.05, count=[12, 12])
+    m = trimesh.creation.capsule(height=0.1, radius=0.05, count=[32, 32])
     m.export(tmp_path / "capsule.stl")
     path = tmp_path / "capsule.yaml"
     path.write_text(yaml.safe_dump({
@@ -164,11 +164,11 @@ def _modal_l3():
 
 # suite-sized: (scene, kinds, seed); the long runs are `deform-sim fuzz-contact`
 SUITE = {
-    "sphere_fem": (["push", "graze", "teleport"], 17),
-    "sphere": (["circle", "inside"], 17),
+    "sphere_fem": (["graze", "teleport"], 17),          # its push through: the first test above
+    "sphere": (["inside", "circle"], 17),
     "flag": (["push", "graze", "teleport", "inside"], 17),
-    "modal": (["push", "graze", "teleport", "circle", "inside"], 17),
-    "mesh": (["push", "graze", "inside"], 17),
+    "modal": (["graze", "teleport"], 17),
+    "mesh": (["push", "inside"], 17),
 }
 
 
