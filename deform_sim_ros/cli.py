@@ -2,6 +2,7 @@
 
     deform-sim run SCENE [--seconds S] [--dt DT] [--integrator NAME] [--out FILE.npz] [--png DIR] [--profile]
     deform-sim export-brep --level N DIR
+    deform-sim fuzz-contact --scene S --paths N --seed K [--max-leg-s T] [--kinds push,graze,...]
     deform-sim bench ...                 (speed/accuracy study, see ``deform-sim bench -h``)
     deform-sim bag info|repair|resim BAG (rosbag2 bags, see ``deform-sim bag -h``)
 """
@@ -92,6 +93,39 @@ def _cmd_export_brep(args) -> int:
     return 0
 
 
+def _cmd_fuzz_contact(args) -> int:
+    """Seeded tool paths against a body (bench/fuzz_contact.py); prints one line per path and
+    the counts. Exit status 1 when any path broke the property (0 SimulationDiverged, force
+    ≤ 1.5× the full press, closed bodies back within 1 mm of rest 3 s after)."""
+    import math
+
+    from .bench import fuzz_contact as fc
+    from .core import load_scene
+
+    kinds = tuple(k.strip() for k in args.kinds.split(",")) if args.kinds else fc.KINDS
+    bad = [k for k in kinds if k not in fc.KINDS]
+    if bad:
+        print(f"error: --kinds: got {bad[0]!r}; allowed: {', '.join(fc.KINDS)}", file=sys.stderr)
+        return 2
+    if args.paths < 1:
+        print(f"error: --paths: got {args.paths}; allowed: an integer ≥ 1", file=sys.stderr)
+        return 2
+    scene = load_scene(args.scene)
+
+    def line(i, r):
+        print(f"path {i:4d} {r.kind:9s} v={r.speed:8.4f} m/s diverged={r.diverged} recoveries={r.recoveries} "
+              f"F_max={r.force_max:8.3f} N F/F_qs={r.force_ratio:6.3f} rest_err={r.rest_error * 1e3:8.4f} mm", flush=True)
+
+    t0 = time.process_time()
+    _, s = fc.fuzz(scene, args.paths, args.seed, max_leg_s=args.max_leg_s or math.inf, kinds=kinds,
+                   progress=None if args.quiet else line)
+    print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in s.items())
+          + f" cpu_s={time.process_time() - t0:.1f}")
+    # a flag on a vertical pole rests at any turn and swings for long: its rest error is printed only
+    broke = s["diverged"] or s["force_over_1.5x"] or (s["not_at_rest"] and scene.pole is None)
+    return 1 if broke else 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .core.scene import METHODS
 
@@ -113,6 +147,14 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--radius", type=float, default=1.0)
     e.add_argument("dir")
     e.set_defaults(func=_cmd_export_brep)
+    z = sub.add_parser("fuzz-contact", help="seeded tool paths against a body: prints the divergence, force and rest counts")
+    z.add_argument("--scene", required=True, help="scene YAML path or shipped name")
+    z.add_argument("--paths", type=int, default=50, help="number of paths (default 50)")
+    z.add_argument("--seed", type=int, default=0, help="generator seed (default 0)")
+    z.add_argument("--max-leg-s", type=float, default=None, help="cut each leg to this many seconds (default: none)")
+    z.add_argument("--kinds", help="comma-separated path kinds (default: push,graze,circle,teleport,inside)")
+    z.add_argument("--quiet", action="store_true", help="only the summary line")
+    z.set_defaults(func=_cmd_fuzz_contact)
     for modname, name in (("deform_sim_ros.bench.cli", "bench"), ("deform_sim_ros.bag.cli", "bag")):
         try:
             mod = __import__(modname, fromlist=["register"])

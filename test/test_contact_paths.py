@@ -191,3 +191,11 @@ def test_seeded_tool_paths_break_no_body(name, tmp_path, monkeypatch):
     if name != "flag":      # a flag on a vertical pole rests at any turn and swings for long (c = 0.2/s)
         assert summary["max_rest_error_m"] <= fc.REST_TOL, summary
     assert any(r.force_max > 0 for r in results)
+
+
+def test_fuzz_contact_cli_prints_its_counts(capsys):
+    from deform_sim_ros.cli import main
+
+    rc = main(["fuzz-contact", "--scene", "flag", "--paths", "2", "--seed", "3", "--max-leg-s", "0.2"])
+    out = capsys.readouterr().out
+    assert rc == 0 and "diverged=0" in out and "force_over_1.5x=0" in out and out.count("path ") == 2
