@@ -5,6 +5,7 @@
     physics_rate_hz: 1000.0          # Hz; must be 1/(n·dt) with the scene's dt (1 kHz for dt = 1 ms)
     mesh_rate_hz: 30.0               # Hz, /deformable/mesh (0: off)
     diagnostics_rate_hz: 1.0         # Hz
+    max_memory_mb: 0.0               # MB; refuse a body estimated above this (0: half of this machine's memory)
     max_wrench_n: 50.0               # N, clamp of |force| on /probe/wrench
     probe_radius_m: 0.0              # m, 0: the scene's contact.probe_radius
     world_frame: world

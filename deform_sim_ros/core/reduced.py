@@ -816,9 +816,9 @@ class ReducedSimulation(Simulation):
     method_name = "modal_exact"
     _guard_at_init = False          # the guard's energy needs the modal state: anchored below
 
-    def __init__(self, scene, progress: bool = True, use_cache: bool = True):
+    def __init__(self, scene, progress: bool = True, use_cache: bool = True, max_memory_mb: float | None = None):
         self._progress, self._use_cache = progress, use_cache
-        super().__init__(scene)
+        super().__init__(scene, max_memory_mb)
         s = self.scene
         self._check_scene(s)
         t0 = time.perf_counter()

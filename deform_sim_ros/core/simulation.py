@@ -21,10 +21,12 @@ from .icosphere import icosphere
 from .integrators import EXPLICIT, ImplicitEuler
 from .model import BodyGeometry, build_elastic_model
 from .scene import Scene, load_scene
+from .footprint import check as check_footprint, check_manifold, surface_counts
 from .guard import EnergyBudget
 from .stability import dt_max, omega_max
 from .topology import edges_from_faces, longest_edge
 
+FOOTPRINT_WARN_MB = 1024.0  # a body estimated above this is named in Simulation.warnings
 SNAPSHOT_EVERY = 16     # steps between verified snapshots (core/guard.py: the energy budget)
 ADAPT_WORK = 160        # substeps of work per re-estimate (4 iterations ≈ 4 force passes: ≈ 2.5 %)
 ADAPT_EVERY = (8, 128)  # steps between re-estimates: ADAPT_WORK / substeps, clamped to this range
@@ -102,14 +104,22 @@ class Simulation:
             cls = ReducedSimulation
         return super().__new__(cls)
 
-    def __init__(self, scene):
+    def __init__(self, scene, max_memory_mb: float | None = None):
+        """``max_memory_mb``: refuse a body whose estimated footprint exceeds it (core/footprint.py;
+        default half of this machine's memory, or ``DEFORM_SIM_MAX_MEMORY_MB``)."""
         scene = load_scene(scene)
         self.scene = scene
+        self._max_memory_mb = max_memory_mb
+        counts = surface_counts(scene)
+        self.footprint = None if counts is None else check_footprint(scene, *counts, max_memory_mb)
         body = self._build_body(scene)
         self._build_model(scene, body)
         self._build_pins(scene)
         self._build_kernel_args(scene)
         self._configure_integrator(scene)
+        fp = self.footprint
+        if fp is not None and fp.memory_mb > FOOTPRINT_WARN_MB:
+            self.warnings.append(f"a large body: {fp.line()} (estimated before it was built; core/footprint.py)")
         self._rest_state = self._initial_state(scene)
         # the live state's arrays are the ones the kernel steps, for good (see State.load)
         self._state = State.packed(self._rest_state.x, self._rest_state.v, self._prm[kn.P_FOUT:kn.P_FOUT + 3])
@@ -143,6 +153,8 @@ class Simulation:
             from .mesh_io import load_mesh
             import trimesh
             X, F = load_mesh(b.mesh, b.scale, b.translate, field="body.path")
+            check_manifold(X, F, s.model.type)
+            self.footprint = check_footprint(s, len(X), len(F), self._max_memory_mb)
             E = edges_from_faces(F)
             closed = bool(trimesh.Trimesh(X, F, process=False).is_watertight)
         X = np.ascontiguousarray(X, dtype=np.float64)

@@ -101,6 +101,9 @@ SPEC = [
             read_only="steps per tick and the stamps t0 + s·dt are fixed at start-up"),
     P.Param("mesh_rate_hz", 30.0, "rate of /deformable/mesh (0: off)", "Hz", low=0.0, high=240.0),
     P.Param("diagnostics_rate_hz", 1.0, "rate of /diagnostics", "Hz", low=0.01, high=50.0),
+    P.Param("max_memory_mb", 0.0, "refuse a scene whose body is estimated above this (core/footprint.py); "
+            "0: half of this machine's memory", "MB", low=0.0, high=1.0e9,
+            read_only="the body is built at start-up; restart sim_node for another limit"),
     P.Param("max_wrench_n", 50.0, "clamp of |force| on /probe/wrench", "N", low=0.0, high=1.0e6, low_open=True),
     P.Param("probe_radius_m", 0.0, "probe sphere radius (0: the scene's contact.probe_radius)", "m",
             low=0.0, high=1.0, read_only="a session is re-simulated with one probe radius (bag resim)"),
@@ -151,7 +154,7 @@ def steps_per_tick(rate_hz: float, dt: float) -> int:
     return n
 
 
-def _load(scene_name: str):
+def _load(scene_name: str, max_memory_mb: float = 0.0):
     """The scene's Simulation; ParameterError naming ``scene`` if it does not load.
 
     The core is imported here, when the node loads its scene, not at module import: with numba
@@ -159,7 +162,7 @@ def _load(scene_name: str):
     from ..core import SceneError, Simulation, load_scene
 
     try:
-        sim = Simulation(load_scene(scene_name))
+        sim = Simulation(load_scene(scene_name), max_memory_mb=max_memory_mb or None)
     except SceneError as e:
         raise P.ParameterError("scene", scene_name, f"a valid scene ({e})") from None
     except FileNotFoundError as e:
@@ -172,7 +175,7 @@ class SimNode(Node):
         super().__init__("sim_node")
         p = self.p = P.declare(self, SPEC)
         self.executor_kind = p.executor
-        self.sim = _load(p.scene)
+        self.sim = _load(p.scene, p.max_memory_mb)
         from ..core import SimulationDiverged  # loaded by _load
         self._diverged_error = SimulationDiverged
         if p.probe_radius_m > 0 and not self.sim.has_contact:
