@@ -11,9 +11,12 @@ style: Müller et al. 2007; XPBD compliance, Macklin et al. 2016), so no stiffne
 **Proxy kinematics (closed bodies: sphere, FEM bodies, closed mesh files).** The proxy's foot s
 is a point of the *rest* surface (small-displacement contact, as the linear models are) found
 the god-object way: when contact starts, the closest rest-surface point to the device centre c;
-while in contact, the closest point among the faces near the previous foot (so a device pushed
-deep, even through the centre, never makes the proxy jump to the far side), moved at most
-v_max·h per substep. n is the rest normal at s, interpolated from vertex normals (continuous
+while in contact, the closest point, among the faces near the previous foot, to the device's
+projection on the tangent plane at the foot (the foot follows the device's motion along the
+surface; the closest point to c itself is on the far side once c is past a sphere's centre, and
+the foot slid there: docs/contact.md), moved at most v_max·h per substep. A device whose centre
+is off the tool's reach of the foot and outside the rest body (out of the far side, teleported
+away) releases the proxy; the next substep meets the body afresh where the device is. n is the rest normal at s, interpolated from vertex normals (continuous
 while sliding). The device's depth is δ_dev = r − (c − X_s)·n (m, r the tool radius). The
 proxy's depth δ follows min(δ_dev, δ_max) with bounded speed v_max (m/s) and acceleration
 a_max (m/s²), so a teleport or a node restarted in contact is pressed in over tens of
@@ -37,7 +40,10 @@ the weighted-mean compliance of a half-space under a patch of radius a scales as
 factor a_H/a (no material constant enters). Each substep, after the free update,
 Δλ = −C/(Σ_i G_i² / m_i + α̃) when C < 0, x_i ← x_i − n G_i Δλ/m_i, v_i ← v_i − n G_i Δλ/(m_i h)
 (α̃ = 1/(k_t h²) for a tool of stiffness k_t N/m, 0 for a rigid tool), and the body pushes
-the tool with F = n Δλ/h² (N). At rest the multiplier is the elastic force holding the patch
+the tool with F = n Δλ/h² (N). Pinned vertices are the mount: the patch's weights are on the
+free vertices only, renormalised, and T is scaled by their share φ of the patch (kept on all of
+them, the free ones had to indent T/φ). A touch starts the constraint at the body's own surface
+(T + o, o = min(C, 0) relaxing to 0 at rate ω), so a patch springing back is not slammed. At rest the multiplier is the elastic force holding the patch
 in, whatever the masses, the step or any constant.
 
 **Open bodies (cloth).** The proxy is a sphere of radius r whose centre p follows the device at
