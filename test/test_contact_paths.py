@@ -134,8 +134,9 @@ def test_the_budget_counts_the_tools_work_so_a_press_is_no_false_alarm_and_injec
     assert sim.recoveries == 0 and 0.0 < sim._guard.worst < 1.0 / (1 + BUDGET_REL)
     assert sim._state.contact[kn.C_WORK] >= sim.elastic_energy() * 0.5     # the press's work is counted
     sim._state.v[~sim.pinned] += 1.0                                       # 2 J out of nowhere
+    from deform_sim_ros.core.simulation import SNAPSHOT_EVERY
     with pytest.raises(SimulationDiverged, match="energy grew"):
-        sim.step(16)
+        sim.step(SNAPSHOT_EVERY)
     assert sim.recoveries == 1 and sim.energy() < 0.1
 
 

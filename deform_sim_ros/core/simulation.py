@@ -27,7 +27,7 @@ from .stability import dt_max, omega_max
 from .topology import edges_from_faces, longest_edge
 
 FOOTPRINT_WARN_MB = 1024.0  # a body estimated above this is named in Simulation.warnings
-SNAPSHOT_EVERY = 16     # steps between verified snapshots (core/guard.py: the energy budget)
+SNAPSHOT_EVERY = 64     # steps between verified snapshots (core/guard.py: one energy evaluation each, ≈ 1–2 % of a step)
 ADAPT_WORK = 160        # substeps of work per re-estimate (4 iterations ≈ 4 force passes: ≈ 2.5 %)
 ADAPT_EVERY = (8, 128)  # steps between re-estimates: ADAPT_WORK / substeps, clamped to this range
 ADAPT_ITERS = 4         # warm-started power iterations per re-estimate
