@@ -309,11 +309,12 @@ def test_a_snapshot_is_never_taken_from_a_state_whose_energy_grew():
     x0, v0 = a.initial()
     sim.set_state(State(x0, v0, 0, np.zeros(3)))
     e0 = sim.energy()
-    sim._state.v[:] *= 100.0                               # energy × 1e4, far past the budget
+    X = np.asarray(sim.rest_positions)
+    sim._state.x[:] = X + 100.0 * (x0 - X)                 # energy × 1e4, far past the budget
     with pytest.raises(SimulationDiverged, match="energy grew"):
         sim._snapshot()                                    # a failed verification is a divergence
-    assert sim._good.steps == 0 and np.array_equal(sim._good.v, v0)
-    assert np.array_equal(sim.velocities, v0)              # ... and the body went back to it
+    assert sim._good.steps == 0 and np.array_equal(sim._good.v, v0) and np.array_equal(sim._good.x, x0)
+    assert np.array_equal(sim.positions, x0) and sim.energy() == pytest.approx(e0)   # ... and back to it
 
 
 def test_forward_euler_on_a_hanging_cloth_is_stopped_with_its_cause_before_it_blows_up():
