@@ -15,7 +15,7 @@ import numpy as np
 from . import kernels as kn
 from .constraints import select_pins
 from .errors import SceneError, SimulationDiverged
-from .contact import C_ACTIVE, C_FRESH, C_IN_R, C_DEPTH, C_DVEL, C_FOOT, C_LAST, C_LIST_N, C_MODE, C_NORMAL, C_SIZE, PATCH_EDGES, quadrature, vertex_normals_curvature
+from .contact import C_ACTIVE, C_FRESH, C_IN_R, C_DEPTH, C_FOOT, C_LAST, C_LIST_N, C_NORMAL, C_SIZE, PATCH_EDGES, quadrature, vertex_normals_curvature
 from .grid import grid_faces, grid_positions, grid_springs
 from .icosphere import icosphere
 from .integrators import EXPLICIT, ImplicitEuler
