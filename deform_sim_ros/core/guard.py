@@ -102,13 +102,15 @@ class EnergyBudget:
             self.anchor(sim, e)
         return None
 
-    def recover(self, sim, cause: str, t: float) -> str:
+    def recover(self, sim, cause: str, t: float, to_rest: bool = True) -> str:
         """Restore after a divergence detected at time ``t``: the last verified snapshot, or rest
-        after repeated ones; start the proxy's fade. Returns where the body went."""
+        after repeated ones (unless ``to_rest`` is False: the adaptive bound steps the lost steps
+        again with more substeps from the snapshot); start the proxy's fade. Returns where the
+        body went."""
         self.recoveries += 1
         self._recent = [x for x in self._recent if t - x < REPEAT_S] + [t]
         st = sim._state
-        if len(self._recent) >= REST_AFTER:
+        if to_rest and len(self._recent) >= REST_AFTER:
             st.load(sim._rest_state)
             sim._good = st.copy()
             where = "rest"

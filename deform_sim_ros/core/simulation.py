@@ -643,7 +643,7 @@ class Simulation:
         lets go of its press over its re-acquisition time (:meth:`.guard.EnergyBudget.recover`)."""
         steps = self._state.steps
         if self._guard is not None:
-            where = self._guard.recover(self, cause, self.time if t is None else t)
+            where = self._guard.recover(self, cause, self.time if t is None else t, to_rest=not self.adaptive_bound)
             if where == "rest":
                 self._state.steps = steps          # simulated time goes on from where it was
         else:
