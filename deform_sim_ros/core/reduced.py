@@ -814,10 +814,11 @@ class ReducedSimulation(Simulation):
     modal coordinates (``State.modal`` = [z, ż]) and the last patch load (``State.patch``)."""
 
     method_name = "modal_exact"
+    _guard_at_init = False          # the guard's energy needs the modal state: anchored below
 
-    def __init__(self, scene, progress: bool = True, use_cache: bool = True):
+    def __init__(self, scene, progress: bool = True, use_cache: bool = True, max_memory_mb: float | None = None):
         self._progress, self._use_cache = progress, use_cache
-        super().__init__(scene)
+        super().__init__(scene, max_memory_mb)
         s = self.scene
         self._check_scene(s)
         t0 = time.perf_counter()
@@ -879,6 +880,8 @@ class ReducedSimulation(Simulation):
             st.patch = None
         self._good = self._state.copy()
         self._x_step = -1
+        from .guard import EnergyBudget
+        self._guard = EnergyBudget(self)
         self.setup_s = time.perf_counter() - t0
 
     # read-only or rebuildable: a copy shares them (the LU is not copied: a copy that needs
@@ -1225,20 +1228,24 @@ class ReducedSimulation(Simulation):
                 cst[C_ACTIVE] = 0.0
                 cst[kn.C_LIST_N] = -1.0
                 cst[kn.C_LAST] = math.nan
+                cst[kn.C_IN_R] = -1.0
             fvec = np.empty((max(nt, 1), 3))
             with self._col_lock:                          # a prefetch thread may be appending columns
                 force, e_res = modal_update(z, zd, self._trans, self._U3, self._S3, touched, nt, self._ct_v, wsum,
                                             cst[C_NORMAL:C_NORMAL + 3], target, kt, STEP_COMPLIANCE, self._res_start,
                                             self._res_len, self._res_rows, self._res_blk, self._wpos, fvec, self._X)
             if force > 0.0:
+                if target > cst[kn.C_TPREV]:            # the tool's work (core/guard.py)
+                    cst[kn.C_WORK] += force * (target - cst[kn.C_TPREV])
                 st.patch = (touched[:nt].copy(), fvec[:nt], e_res)
                 st.probe[:] = force * cst[C_NORMAL:C_NORMAL + 3]
             else:
                 st.patch = None
                 st.probe[:] = 0.0
+            cst[kn.C_TPREV] = target if nt else 0.0
         if not (np.all(np.isfinite(z)) and np.all(np.isfinite(zd))):
             t = (st.steps + n) * self.dt
-            self._restore()
+            self._restore("non-finite modal coordinates", t)
             from .errors import SimulationDiverged
             raise SimulationDiverged("non-finite modal coordinates", t)
         st.steps += n
@@ -1256,6 +1263,7 @@ class ReducedSimulation(Simulation):
             st.modal[row] = np.einsum("iar,ia->r", self._U3, d * f)
         st.patch = None
         self._x_step = -1
+        self._guard.anchor(self)
         self._snapshot()
 
     # ------------------------------------------------------------------ reconstruction
@@ -1319,8 +1327,8 @@ class ReducedSimulation(Simulation):
         super().reset()
         self._x_step = -1
 
-    def _restore(self):
-        super()._restore()
+    def _restore(self, cause: str = "divergence", t=None):
+        super()._restore(cause, t)
         self._x_step = -1
 
     def _is_good(self) -> bool:

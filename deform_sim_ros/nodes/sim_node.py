@@ -71,9 +71,11 @@ diagnostics_rate_hz, spin_window_us, max_stamp_lag_ms and mesh_color_full_scale_
 start-up rules (a refused value keeps the old one); the others are read-only, each with its
 reason in its description.
 
-Safety: a step that diverges (the core raises SimulationDiverged after restoring its last good
-state) is logged, counted and reported as ERROR in /diagnostics, and its wrench is published as
-zero; the node keeps running from the restored state. No wrench with a NaN/Inf component leaves
+Safety: a step that diverges (the core raises SimulationDiverged after restoring its last verified
+state, or rest after repeated ones, with the proxy letting go of its press over its re-acquisition
+time: core/guard.py) is logged once as a warning, counted (``diverged_steps``, ``recoveries``) and
+reported as WARN in /diagnostics for a few seconds; the wrench published is the restored state's,
+which then ramps to zero, and the node keeps running. No wrench with a NaN/Inf component leaves
 the node (replaced by zero, counted) and |force| is clamped to ``max_wrench_n``.
 """
 from __future__ import annotations
@@ -113,6 +115,9 @@ SPEC = [
             read_only="steps per tick and the stamps t0 + s·dt are fixed at start-up"),
     P.Param("mesh_rate_hz", 30.0, "rate of /deformable/mesh (0: off)", "Hz", low=0.0, high=240.0),
     P.Param("diagnostics_rate_hz", 1.0, "rate of /diagnostics", "Hz", low=0.01, high=50.0),
+    P.Param("max_memory_mb", 0.0, "refuse a scene whose body is estimated above this (core/footprint.py); "
+            "0: half of this machine's memory", "MB", low=0.0, high=1.0e9,
+            read_only="the body is built at start-up; restart sim_node for another limit"),
     P.Param("max_wrench_n", 50.0, "clamp of |force| on /probe/wrench", "N", low=0.0, high=1.0e6, low_open=True),
     P.Param("probe_radius_m", 0.0, "probe sphere radius (0: the scene's contact.probe_radius)", "m",
             low=0.0, high=1.0, read_only="a session is re-simulated with one probe radius (bag resim)"),
@@ -166,7 +171,7 @@ def steps_per_tick(rate_hz: float, dt: float) -> int:
     return n
 
 
-def _load(scene_name: str):
+def _load(scene_name: str, max_memory_mb: float = 0.0):
     """The scene's Simulation; ParameterError naming ``scene`` if it does not load.
 
     The core is imported here, when the node loads its scene, not at module import: with numba
@@ -174,7 +179,7 @@ def _load(scene_name: str):
     from ..core import SceneError, Simulation, load_scene
 
     try:
-        sim = Simulation(load_scene(scene_name))
+        sim = Simulation(load_scene(scene_name), max_memory_mb=max_memory_mb or None)
     except SceneError as e:
         raise P.ParameterError("scene", scene_name, f"a valid scene ({e})") from None
     except FileNotFoundError as e:
@@ -188,7 +193,7 @@ class SimNode(Node):
         p = self.p = P.declare(self, SPEC)
         self.log = QuietLog(self.get_logger())      # ≤ 1 line per cause per second; counts in /diagnostics
         self.executor_kind = p.executor
-        self.sim = _load(p.scene)
+        self.sim = _load(p.scene, p.max_memory_mb)
         from ..core import SimulationDiverged  # loaded by _load
         self._diverged_error = SimulationDiverged
         if p.probe_radius_m > 0 and not self.sim.has_contact:
@@ -516,7 +521,7 @@ class SimNode(Node):
             sim.step(self.n_sub)
             fx, fy, fz = sim.probe_force
         except self._diverged_error as e:
-            fx = fy = fz = 0.0
+            fx, fy, fz = sim.probe_force          # the restored state's, fading out (core/guard.py)
             diverged = True
             self._diverged(e)
         self.step_time.append(time.perf_counter() - t)
@@ -561,8 +566,9 @@ class SimNode(Node):
         self.n_diverged += 1
         self.last_divergence = str(e)
         self._t_diverged = time.monotonic()
-        self.log.error("diverged", f"step {self.step_index + self.n_sub}: {e}; zero wrench published, "
-                       f"continuing from the restored state")
+        self.log.warning("diverged", f"step {self.step_index + self.n_sub}: {e}; recovered "
+                         f"({getattr(self.sim, 'last_recovery', '')}), the press fades out; "
+                         f"{self.n_diverged} so far")
 
     def _safe_force(self, fx, fy, fz):
         """Finite, |f| ≤ max_wrench_n; (fx, fy, fz, 0, 0, 0)."""
@@ -662,9 +668,12 @@ class SimNode(Node):
         st_ms = self.step_time.percentile([50, 99]) * 1e3
         target = self.p.physics_rate_hz
         st = DiagnosticStatus(name="sim_node: physics", hardware_id=self.p.scene)
-        if now - self._t_diverged < DIVERGED_ERROR_HOLD_S:
-            st.level = DiagnosticStatus.ERROR
-            st.message = f"simulation diverged ({self.n_diverged} steps so far): {self.last_divergence}"
+        if lp.error is not None:
+            st.level, st.message = DiagnosticStatus.ERROR, f"physics loop stopped: {lp.error}"
+        elif now - self._t_diverged < DIVERGED_ERROR_HOLD_S:
+            st.level = DiagnosticStatus.WARN
+            st.message = (f"simulation diverged and recovered ({self.n_diverged} so far): "
+                          f"{getattr(self.sim, 'last_recovery', '') or self.last_divergence}")
         elif lp.error is not None:
             st.level, st.message = DiagnosticStatus.ERROR, f"physics loop stopped: {lp.error}"
         elif self.margin <= 0.0:
@@ -692,6 +701,7 @@ class SimNode(Node):
             "probe_force_n": f"{math.sqrt(sum(c * c for c in self.last_force)):.6f}",
             "peak_force_n": f"{self.peak_force:.6f}",
             "diverged_steps": self.n_diverged, "last_divergence": self.last_divergence,
+            "recoveries": getattr(self.sim, "recoveries", 0),
             "nonfinite_wrenches": self.n_nonfinite, "clamped_wrenches": self.n_clamped,
             "rejected_probe_poses": self.n_bad_pose, "applied_poses": self.n_applied,
             "keyframes": self.n_keyframes,
