@@ -11,7 +11,7 @@ import pytest
 
 pytest.importorskip("rclpy")
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
-from geometry_msgs.msg import PoseStamped, WrenchStamped  # noqa: E402
+from geometry_msgs.msg import PoseStamped  # noqa: E402
 from visualization_msgs.msg import Marker  # noqa: E402
 
 from conftest import group_alive, wait_until  # noqa: E402
@@ -113,29 +113,63 @@ def _mesh_child(pid):
     return None
 
 
+def _physics_cpu_s(pid):
+    """CPU seconds run so far by sim_node's physics thread (the RateLoop thread named "physics",
+    /proc/<pid>/task/<tid>/schedstat): read from outside, so that neither this test's receiver
+    (held for seconds under load, or while a mesh process is frozen) nor DDS delivery enters."""
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        try:
+            if open(f"/proc/{pid}/task/{tid}/comm").read().strip() == "physics":
+                return int(open(f"/proc/{pid}/task/{tid}/schedstat").read().split()[0]) * 1e-9
+        except OSError:
+            pass
+    raise AssertionError(f"no thread named 'physics' in sim_node ({pid})")
+
+
+def _cpu_share(pid, seconds):
+    """Share of wall time the physics thread ran over the next ``seconds`` s."""
+    c0, t0 = _physics_cpu_s(pid), time.monotonic()
+    time.sleep(seconds)
+    return (_physics_cpu_s(pid) - c0) / (time.monotonic() - t0)
+
+
+BLOCKED = 0.1     # a physics waiting on its mesh process runs not at all; load alone keeps > 10 % of the baseline
+
+
 def test_a_killed_mesh_process_is_replaced_and_a_stopped_one_does_not_hang_shutdown(launch, graph):
+    """The physics goes on while the mesh process is replaced and while it is frozen.
+
+    Measured as the CPU time of sim_node's physics thread (a thread that waits on a lock or the
+    GIL runs not at all), not by counting wrenches here: under load (two busy neighbours on two
+    cores) this test's receiver lags by seconds, and sim_node's stamps re-anchor by 0.2–2 s now
+    and then with or without a mesh process. The bound is calibrated in the same run: over the
+    replacement and over a 2 s freeze the physics must run at least ``BLOCKED`` × its share in
+    the 2 s before the kill. (With sim_node on shared memory it did not: a mesh process stopped
+    inside a publish held the port sim_node's wrenches go through; sim_node.main.) Then sim_node
+    is stopped with its child still frozen and must exit 0 and leave nothing behind."""
     p = launch("sim_node", params={"scene": "sphere", "mesh_rate_hz": 10.0, "mesh_publisher": "process"})
     meshes = graph.collect("/deformable/mesh", Marker)
-    wrench = graph.collect("/probe/wrench", WrenchStamped, raw=True)
     p.wait_for_log("ready", 120)
     wait_until(lambda: len(meshes) >= 2, 60, what="meshes")
+    base = _cpu_share(p.pid, 2.0)
+    assert base > 0, "the physics thread did not run before the kill"
     child = _mesh_child(p.pid)
     assert child is not None, _children(p.pid)
+    c0, t0 = _physics_cpu_s(p.pid), time.monotonic()
     os.kill(child, signal.SIGKILL)                                  # the mesh process dies
     p.wait_for_log("starting another", 20)
     n0 = len(meshes)
     wait_until(lambda: len(meshes) >= n0 + 3, 60, what="meshes from the new mesh process")
     assert p.proc.poll() is None                                     # sim_node went on
-    n_w = len(wrench)
-    time.sleep(1.0)
-    assert len(wrench) > n_w + 200                                   # ... and so did its physics (1 kHz)
+    time.sleep(max(0.0, t0 + 2.0 - time.monotonic()))
+    replaced = (_physics_cpu_s(p.pid) - c0) / (time.monotonic() - t0)
+    assert replaced > BLOCKED * base, (replaced, base)               # ... and so did its physics
     child = _mesh_child(p.pid)
     assert child is not None
     os.kill(child, signal.SIGSTOP)                                   # a frozen mesh process
-    time.sleep(1.0)
-    n_w = len(wrench)
-    time.sleep(1.0)
-    assert len(wrench) > n_w + 200                                   # the physics does not wait for it
+    frozen = _cpu_share(p.pid, 2.0)
+    assert frozen > BLOCKED * base, (frozen, base)                   # the physics does not wait for it
+    print(f"\nphysics thread CPU share: before {base:.3f}, while replaced {replaced:.3f}, while frozen {frozen:.3f}")
     os.kill(p.pid, signal.SIGINT)
     assert p.proc.wait(timeout=30) == 0, p.text()[-3000:]
     wait_until(lambda: not group_alive(p.pid), 10, what="the stopped mesh process to be ended")

@@ -514,7 +514,7 @@ class SimNode(Node):
 
     def _start_mesh_process(self, full_scale_m: float) -> MeshProcess:
         return MeshProcess(self.sim.faces, self.sim.rest_positions, self.p.world_frame, self._mesh_topic,
-                           f"{self.get_name()}_mesh", self.get_namespace(), full_scale_m)
+                           f"{self.get_name()}_mesh", self.get_namespace(), full_scale_m, environ=_CHILD_ENV)
 
     def _restart_mesh_process(self, dead: MeshProcess):
         """The mesh process died (killed, out of memory): start another, in this (mesh) thread —
@@ -625,7 +625,21 @@ class SimNode(Node):
         self.pub_diag.publish(arr)
 
 
+_CHILD_ENV: dict = {}      # environment the mesh process gets back (main(): its DDS transports)
+
+
 def main():
+    """sim_node on Fast DDS's UDP transport only (unless FASTDDS_BUILTIN_TRANSPORTS is set), as
+    probe_node: a process killed or stopped inside a publish into a shared-memory port keeps that
+    port's mutex, and every other publisher into it waits — sim_node's physics thread, which holds
+    the GIL through ``publish()``, for as long (seen with its own mesh process: SIGSTOPped, no
+    wrench left sim_node until SIGCONT; SIGKILLed mid-publish, one publish per second, Fast DDS's
+    port health check, for a minute). A loopback UDP send never waits for its receiver. The mesh
+    process keeps the default transports (shared memory for a large Marker): a stopped one can
+    then hold only other shared-memory publishers, never the physics."""
+    from .probe_node import avoid_shared_memory_stalls
+    if avoid_shared_memory_stalls():
+        _CHILD_ENV["FASTDDS_BUILTIN_TRANSPORTS"] = None
     main_exit(SimNode)
 
 

@@ -39,18 +39,19 @@ class MeshProcess:
     """Parent side: start the child, send frames, collect their timings.
 
     ``faces`` (M,3), ``rest_positions`` (N,3) m, ``frame_id``, ``topic`` (fully resolved),
-    ``node_name``/``namespace`` of the child's node, ``full_scale_m`` (colours; 0: none).
+    ``node_name``/``namespace`` of the child's node, ``full_scale_m`` (colours; 0: none),
+    ``environ``: variables the child sets (None: unsets) before it starts ROS.
     """
 
     def __init__(self, faces, rest_positions, frame_id: str, topic: str, node_name: str, namespace: str,
-                 full_scale_m: float):
+                 full_scale_m: float, environ: dict | None = None):
         ctx = mp.get_context("spawn")
         self._conn, child = ctx.Pipe(duplex=True)
         self.n_vertices = len(rest_positions)
         self._proc = ctx.Process(
             target=child_main, name="mesh_publisher", daemon=True,
             args=(child, np.ascontiguousarray(faces), np.ascontiguousarray(rest_positions, dtype=np.float64),
-                  frame_id, topic, node_name, namespace, float(full_scale_m), os.getpid()))
+                  frame_id, topic, node_name, namespace, float(full_scale_m), os.getpid(), dict(environ or {})))
         self._proc.start()
         child.close()
         self.busy = False
@@ -133,9 +134,14 @@ class MeshProcess:
             self._conn.close()
 
 
-def child_main(conn, faces, rest, frame_id, topic, node_name, namespace, full_scale_m, parent_pid):
+def child_main(conn, faces, rest, frame_id, topic, node_name, namespace, full_scale_m, parent_pid, environ=None):
     """The child: one node with one publisher; encodes and publishes each frame it is sent."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    for k, v in (environ or {}).items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
     try:
         os.nice(MESH_NICE)                    # a contended core goes to sim_node's physics thread
     except OSError:

@@ -33,6 +33,17 @@ from typing import Callable
 from .stats import Ring
 
 _PR_SET_TIMERSLACK = 29
+_PR_SET_NAME = 15
+
+
+def set_thread_name(name: str) -> bool:
+    """Name the calling OS thread (Linux prctl, 15 bytes): ``top -H`` and ``/proc/<pid>/task/<tid>/comm``
+    show "physics", "mesh", "diagnostics" instead of "python". True if it took effect."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.prctl(_PR_SET_NAME, ctypes.c_char_p(name.encode()[:15]), 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
 
 
 def set_thread_timer_slack(ns: int = 1000) -> bool:
@@ -141,6 +152,7 @@ class RateLoop:
             self.realtime = f"refused ({e})"
 
     def _run(self) -> None:
+        set_thread_name(self._thread.name)
         set_thread_timer_slack(1000)
         self._set_realtime()
         period = self.period
