@@ -363,25 +363,50 @@ def step_explicit(method, n_steps, n_sub, h, xv, cst, X, mm, m_idx, m_par, faces
     f = scratch[6]
     probe_out = prm[P_FOUT:P_FOUT + 3]
     n = x.shape[0]
+    colliders = flg[F_POLE] != 0 or flg[F_FLOOR] != 0
+    # nothing moves x after the symplectic update (no collider, probe off): the state check of
+    # :func:`check_state` is done inside the last substep's update loop, one pass less per step
+    fused = method == M_SYMPLECTIC and not colliders and flg[F_PROBE] == 0
+    d2max = prm[P_DMAX] * prm[P_DMAX]
+    x0c = scratch[0]
+    v0c = scratch[1]
     for s in range(n_steps):
         ax, ay, az = 0.0, 0.0, 0.0
-        for _ in range(n_sub):
-            if method != M_RK4:                      # state at the substep start, for the colliders
-                scratch[0, :, :] = x
-                scratch[1, :, :] = v
+        st = S_OK
+        big = 0.0
+        for sub in range(n_sub):
+            if colliders and method != M_RK4:        # state at the substep start, for the colliders
+                for i in range(n):
+                    for k in range(3):
+                        x0c[i, k] = x[i, k]
+                        v0c[i, k] = v[i, k]
             if method == M_SYMPLECTIC:               # paper eqs. 9–11: v += a h; x += v_new h
                 total_forces(x, v, f, X, mass, m_idx, m_par, prm, flg)
-                for i in range(n):
-                    him = h * inv_mass[i]
-                    v0_ = xv[1, i, 0] + him * f[i, 0]
-                    v1_ = xv[1, i, 1] + him * f[i, 1]
-                    v2_ = xv[1, i, 2] + him * f[i, 2]
-                    xv[1, i, 0] = v0_
-                    xv[1, i, 1] = v1_
-                    xv[1, i, 2] = v2_
-                    xv[0, i, 0] += h * v0_
-                    xv[0, i, 1] += h * v1_
-                    xv[0, i, 2] += h * v2_
+                if fused and sub == n_sub - 1:
+                    for i in range(n):
+                        him = h * inv_mass[i]
+                        d2 = 0.0
+                        for k in range(3):
+                            vk = v[i, k] + him * f[i, k]
+                            v[i, k] = vk
+                            xk = x[i, k] + h * vk
+                            x[i, k] = xk
+                            dk = xk - X[i, k]
+                            d2 += dk * dk
+                        if st == S_OK:                 # as check_state: the first bad vertex decides
+                            if not (d2 == d2) or d2 == math.inf:
+                                st = S_NONFINITE
+                            elif d2 > d2max:
+                                st = S_UNBOUNDED
+                            elif d2 > big:
+                                big = d2
+                else:
+                    for i in range(n):
+                        him = h * inv_mass[i]
+                        for k in range(3):
+                            vk = v[i, k] + him * f[i, k]
+                            v[i, k] = vk
+                            x[i, k] += h * vk
             elif method == M_FORWARD:                # x += v_old h; v += a h
                 total_forces(x, v, f, X, mass, m_idx, m_par, prm, flg)
                 for i in range(n):
@@ -420,14 +445,20 @@ def step_explicit(method, n_steps, n_sub, h, xv, cst, X, mm, m_idx, m_par, faces
                     for k in range(3):
                         x[i, k] = x0[i, k] + h / 6.0 * kx[i, k]
                         v[i, k] = v0[i, k] + h / 6.0 * kv[i, k]
-            apply_colliders(x, v, scratch[0], scratch[1], h, inv_mass, prm, flg)
+            if colliders:
+                apply_colliders(x, v, x0c, v0c, h, inv_mass, prm, flg)
             px, py, pz = contact_pass(x, v, X, inv_mass, faces, ct_v, ct_q, flist, cst, prm, flg, h)
             ax += px
             ay += py
             az += pz
-        st = check_state(x, X, prm[P_DMAX], prm)
-        if st != S_OK:
-            return st, s
+        if fused:
+            if st != S_OK:
+                return st, s
+            prm[P_DISP] = math.sqrt(big)
+        else:
+            st = check_state(x, X, prm[P_DMAX], prm)
+            if st != S_OK:
+                return st, s
         probe_out[0] = ax / n_sub
         probe_out[1] = ay / n_sub
         probe_out[2] = az / n_sub
