@@ -92,6 +92,17 @@ def _cmd_export_brep(args) -> int:
     return 0
 
 
+def _cmd_warm(a) -> int:
+    import time
+
+    from .core.warm import warm
+
+    t0 = time.perf_counter()
+    done = warm(a.scenes or None, include_slow=a.all)
+    print(f"warm: {len(done)} scenes in {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .core.scene import METHODS
 
@@ -108,6 +119,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--png", help="write five snapshots (paper Figs. 3/4 style) into this directory")
     r.add_argument("--profile", action="store_true", help="time every step; print step_us_median=<µs> last")
     r.set_defaults(func=_cmd_run)
+    w = sub.add_parser("warm", help="compile the kernels of the shipped scenes into numba's on-disk cache "
+                       "(scripts/bootstrap.sh runs it; after a colcon build: ros2 run deform_sim_ros deform-sim warm)")
+    w.add_argument("scenes", nargs="*", help="scene names or paths (default: every shipped scene)")
+    w.add_argument("--all", action="store_true", help="also the scenes with a long set-up (sphere_l6_modal)")
+    w.set_defaults(func=_cmd_warm)
     e = sub.add_parser("export-brep", help="write the paper's four B-rep text files for an icosphere")
     e.add_argument("--level", type=int, default=4)
     e.add_argument("--radius", type=float, default=1.0)

@@ -90,6 +90,18 @@ def navier_energy(x, X, nv_e, nv_p, mu, lm):
     return e
 
 
+@njit(cache=True, nogil=True)
+def kinetic_gravity_energy(x, v, X, mass, g):
+    """(½ Σ m |v|² (J), −Σ m g·(x − X) (J, gravity's potential relative to rest)) in one pass."""
+    ke = 0.0
+    ug = 0.0
+    for i in range(x.shape[0]):
+        m = mass[i]
+        ke += m * (v[i, 0] * v[i, 0] + v[i, 1] * v[i, 1] + v[i, 2] * v[i, 2])
+        ug -= m * ((x[i, 0] - X[i, 0]) * g[0] + (x[i, 1] - X[i, 1]) * g[1] + (x[i, 2] - X[i, 2]) * g[2])
+    return 0.5 * ke, ug
+
+
 @njit(cache=True, nogil=True, fastmath=FAST)
 def spring_energy(x, sp_idx, sp_par):
     """Σ ½ k (|x1 − x2| − l)² (J)."""

@@ -27,7 +27,7 @@ from .topology import edges_from_faces, longest_edge
 SNAPSHOT_EVERY = 16     # steps between saved "last good" states
 ENERGY_CHECK_EVERY = 64 # steps between energy-growth checks (when nothing feeds energy in)
 ENERGY_GROWTH = 10.0    # growth beyond this many energy scales with no input is a blow-up
-ADAPT_WORK = 160        # substeps of work per re-estimate (4 iterations ≈ 4 force passes: ≈ 2.5 %)
+ADAPT_WORK = 320        # substeps of work per re-estimate (4 iterations ≈ 4 force passes: ≈ 1.25 %)
 ADAPT_EVERY = (8, 128)  # steps between re-estimates: ADAPT_WORK / substeps, clamped to this range
 ADAPT_ITERS = 4         # warm-started power iterations per re-estimate
 ADAPT_WARMUP = 300      # power iterations at rest (builds the warm start)
@@ -121,6 +121,7 @@ class Simulation:
         self._energy_ref = None
         self._since_energy = 0
         self._gravity_scale = 0.0
+        self._g = np.zeros(3) if scene.forces.gravity is None else np.asarray(scene.forces.gravity, dtype=np.float64)
         if scene.forces.gravity is not None:
             self._gravity_scale = float(np.sum(self._mass)) * float(np.linalg.norm(scene.forces.gravity)) * self.size
 
@@ -642,7 +643,7 @@ class Simulation:
 
     def _snapshot(self):
         if self._is_good():
-            self._good = self._state.copy()
+            self._good.load(self._state)       # into its own arrays: no allocation every 16 steps
         self._since_snapshot = 0
 
     def _restore(self):
@@ -696,7 +697,7 @@ class Simulation:
 
     # ------------------------------------------------------------------ diagnostics
     def kinetic_energy(self) -> float:
-        return float(0.5 * np.sum(self._mass[:, None] * self._state.v ** 2))
+        return kn.kinetic_gravity_energy(self._state.x, self._state.v, self._X, self._mass, self._g)[0]
 
     def elastic_energy(self) -> float:
         """Elastic energy of the model at the current positions, J."""
@@ -704,11 +705,8 @@ class Simulation:
 
     def energy(self) -> float:
         """Kinetic + elastic + gravitational potential (relative to rest), J."""
-        e = self.kinetic_energy() + self.elastic_energy()
-        if self.scene.forces.gravity is not None:
-            g = np.asarray(self.scene.forces.gravity)
-            e -= float(np.sum(self._mass[:, None] * (self._state.x - self._X) * g))
-        return e
+        ke, ug = kn.kinetic_gravity_energy(self._state.x, self._state.v, self._X, self._mass, self._g)
+        return ke + ug + self.elastic_energy()
 
     def stability_margin(self) -> float:
         """1 − h/h_max for the stiffest mode (1 for implicit Euler; ≤ 0 means unstable)."""
