@@ -170,6 +170,8 @@ class SimNode(Node):
         super().__init__("sim_node")
         p = self.p = P.declare(self, SPEC)
         self.executor_kind = p.executor
+        self.get_logger().info(f"starting: loading scene {p.scene!r} and its kernels (numba's cache; "
+                               f"compiled on a first start without 'deform-sim warm')")
         self.sim = _load(p.scene)
         from ..core import SimulationDiverged  # loaded by _load
         self._diverged_error = SimulationDiverged

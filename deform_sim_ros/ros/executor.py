@@ -72,7 +72,8 @@ def run_node(factory: Callable[[], object], args=None, bad_input: tuple[type, ..
     node = executor = None
     code = 0
     try:
-        node = factory()
+        with shutdown.starting(_snake(getattr(factory, "__name__", "node"))):
+            node = factory()
         if shutdown.requested():            # a signal while it was being built: straight out, said so
             print(f"[INFO] {node.get_name()}: {shutdown.describe()} while starting; stopped before ready",
                   file=sys.stderr, flush=True)
@@ -104,6 +105,13 @@ def run_node(factory: Callable[[], object], args=None, bad_input: tuple[type, ..
                 pass
         rclpy.try_shutdown()
     return code
+
+
+def _snake(name: str) -> str:
+    """'SimNode' → 'sim_node' (the executable's name, for a log line before the node exists)."""
+    import re
+
+    return re.sub(r"(?<!^)(?=[A-Z])", "_", name).lower()
 
 
 def _log_error(node, e: BaseException) -> None:

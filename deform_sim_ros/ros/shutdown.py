@@ -24,17 +24,86 @@ SPIN_SLICE_S = 0.05   # s: the longest the main loop runs without looking at the
 
 _requested = threading.Event()
 _received: list[int] = []
+_starting: list[str] = []       # the node's name while it is being built (see starting())
 
 
 def _handler(signum, _frame) -> None:
     _received.append(signum)
     _requested.set()
+    if _starting:
+        _exit_while_starting()
+
+
+def _exit_while_starting(signum: int | None = None) -> None:
+    """A stop while the node is still being built (loading its scene, compiling its kernels: up
+    to minutes on a cold cache) ends the process now, exit code 0: nothing of it is running yet
+    and nothing needs to be stopped."""
+    import os
+
+    what = describe() if _received or signum is None else signal.Signals(signum).name
+    msg = f"[INFO] {_starting[0]}: {what} while starting; stopped before ready\n"
+    try:
+        os.write(2, msg.encode())
+    except OSError:
+        pass
+    os._exit(0)
+
+
+def _watch(fd: int) -> None:
+    """Wake-up fd reader: the C-level signal handler writes the signal's number to ``fd`` at once,
+    even while the main thread is inside a long C call (LLVM compiling a kernel) where the Python
+    handler cannot run until it returns; this thread then ends a process that is still starting."""
+    import os
+
+    while True:
+        try:
+            data = os.read(fd, 16)
+        except OSError:
+            return
+        if not data:
+            return
+        stops = [b for b in data if b in (int(s) for s in SIGNALS)]
+        if stops and _starting:
+            _requested.set()
+            _exit_while_starting(stops[0])
 
 
 def install() -> None:
-    """Make SIGINT and SIGTERM set the stop flag (main thread only: Python's rule)."""
+    """Make SIGINT and SIGTERM set the stop flag (main thread only: Python's rule), and have a
+    thread watch a wake-up fd so that a stop while starting is honoured at once (:func:`starting`)."""
+    import os
+
     for s in SIGNALS:
         signal.signal(s, _handler)
+    if not getattr(install, "_watching", False):
+        r, w = os.pipe()
+        os.set_blocking(w, False)
+        try:
+            signal.set_wakeup_fd(w, warn_on_full_buffer=False)
+        except ValueError:              # not the main thread: the Python handler alone
+            os.close(r)
+            os.close(w)
+            return
+        threading.Thread(target=_watch, args=(r,), name="signal_watch", daemon=True).start()
+        install._watching = True
+
+
+class starting:
+    """``with starting(name):`` — while the node is being built, SIGINT/SIGTERM end the process at
+    once with exit code 0 (a log line says so) instead of waiting for it to be ready."""
+
+    def __init__(self, name: str):
+        self.name = name
+
+    def __enter__(self):
+        _starting.append(self.name)
+        if _requested.is_set():         # a signal that came before
+            _exit_while_starting()
+        return self
+
+    def __exit__(self, *exc):
+        _starting.clear()
+        return False
 
 
 def requested() -> bool:
