@@ -285,11 +285,18 @@ def test_the_stale_zero_arrives_within_the_timeout_in_every_freeze_of_sim_node(l
     sim = launch("sim_node", params={"scene": "sphere", "mesh_rate_hz": 0.0})
     p = launch("probe_node", params={"stale_timeout_s": stale, "max_force_rate_n_per_s": 1.0e4})
     fb = graph.collect("/operator/force_feedback", WrenchStamped)
+    wrenches = graph.collect("/probe/wrench", WrenchStamped, raw=True)     # sim_node's, as probe_node gets them
     sim.wait_for_log("ready", 90)
     p.wait_for_log("ready", 60)
     op = launch("freeze_operator", argv=[sys.executable, "-c", _OPERATOR_SCRIPT])
     op.wait_for_log("ready", 60)
-    sent, arrived, late = [], [], []
+    sent, arrived, late, behind = [], [], [], []
+    from deform_sim_ros.ros import cdr
+
+    def last_wrench_ns(before_ns):
+        stamps = [(lambda t: t[0] * 1_000_000_000 + t[1])(cdr.decode_stamped_vector(bytes(m), 6)[:2])
+                  for _, m in graph.snapshot(wrenches)[-3000:]]
+        return max((t for t in stamps if t <= before_ns), default=before_ns)
     wall_minus_mono = time.time() - time.monotonic()
     # calibration, in the same run: how late this machine wakes a thread that sleeps 1 ms
     # (monotonic s, overshoot s); a freeze's allowance grows by the worst overshoot seen in it
@@ -324,13 +331,16 @@ def test_the_stale_zero_arrives_within_the_timeout_in_every_freeze_of_sim_node(l
         sent.append((st.sec * 1_000_000_000 + st.nanosec - t_wall) * 1e-9)
         arrived.append(seq[j][0] + wall_minus_mono - t_wall * 1e-9)
         late.append(max((d for t, d in list(wakes) if t_mono <= t <= t_mono + stale + 0.1), default=0.0))
+        # the watchdog's clock starts at the last wrench, which a starved sim_node sent before the SIGSTOP
+        behind.append((t_wall - last_wrench_ns(t_wall)) * 1e-9)
     stop.set()
     print("SIGSTOP → zero feedback sent (its stamp), s:", " ".join(f"{x:.4f}" for x in sent))
     print("SIGSTOP → zero feedback arrived here, s:", " ".join(f"{x:.4f}" for x in arrived))
     print("worst 1 ms sleep overshoot in each freeze (calibration), s:", " ".join(f"{x:.4f}" for x in late))
     # none early (a wrench can be a few ms older than the SIGSTOP), every one on time: 20 ms, plus
     # what this machine made a sleeping thread wait in that freeze (0 when it is quiet)
-    assert len(sent) == 20 and min(sent) >= stale - 0.015, list(zip(sent, late))
+    print("last wrench before each SIGSTOP, s before it:", " ".join(f"{x:.4f}" for x in behind))
+    assert len(sent) == 20 and all(x >= stale - 0.015 - b for x, b in zip(sent, behind)), list(zip(sent, behind))
     assert all(x <= stale + 0.020 + d for x, d in zip(sent, late)), list(zip(sent, late))
     # arrival at this test process: it sits on shared memory beside the frozen sim_node, where a
     # send into the stopped process's port can hold it as it held probe_node (docs/nodes.md); that
