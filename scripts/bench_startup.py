@@ -86,7 +86,8 @@ def main(argv=None) -> int:
     head = ["| scene | cold cache: ready s (median) | warm cache: ready s (median) | warm runs | goal |", "|---|---|---|---|---|"]
     goal = "≤ 20 s (two busy neighbours)" if a.neighbours >= 2 else "≤ 10 s (quiet machine)"
     for scene, cold, warm in rows:
-        head.append(f"| {scene} | {statistics.median(cold):.1f} | {statistics.median(warm):.1f} | "
+        cold_s = f"{statistics.median(cold):.1f}" if cold else "not run"
+        head.append(f"| {scene} | {cold_s} | {statistics.median(warm):.1f} | "
                     f"{', '.join(f'{w:.1f}' for w in warm)} | {goal} |")
     table = "\n".join(head)
     print(table)
