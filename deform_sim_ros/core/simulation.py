@@ -705,8 +705,10 @@ class Simulation:
 
     def energy(self) -> float:
         """Kinetic + elastic + gravitational potential (relative to rest), J."""
-        ke, ug = kn.kinetic_gravity_energy(self._state.x, self._state.v, self._X, self._mass, self._g)
-        return ke + ug + self.elastic_energy()
+        e = self.kinetic_energy() + self.elastic_energy()
+        if self.scene.forces.gravity is not None:
+            e += kn.kinetic_gravity_energy(self._state.x, self._state.v, self._X, self._mass, self._g)[1]
+        return e
 
     def stability_margin(self) -> float:
         """1 − h/h_max for the stiffest mode (1 for implicit Euler; ≤ 0 means unstable)."""
