@@ -30,9 +30,9 @@ import math
 
 import numpy as np
 
-VERSION = 1
-META_FIELDS = ("version", "steps", "substeps", "since_snapshot", "since_energy", "since_adapt",
-               "energy_ref_set", "energy_ref_e0", "energy_ref_scale", "omega_tangent", "omega_elastic",
+VERSION = 2
+META_FIELDS = ("version", "steps", "substeps", "since_snapshot", "guard_set", "since_adapt",
+               "guard_e_a", "guard_w_a", "guard_t_a", "omega_tangent", "omega_elastic",
                "omega_max", "dt_bound", "has_good")
 
 
@@ -65,10 +65,10 @@ def _state_arrays(st, prefix: str, out: dict) -> None:
 
 def take(sim) -> dict:
     """A keyframe of ``sim`` now (copies; cheap enough for the physics thread: a few memcpy)."""
-    ref = sim._energy_ref
+    g = sim._guard          # the divergence guard's anchor (core/guard.py): its verdicts depend on it
     has_good = not due(sim)
-    meta = [VERSION, sim._state.steps, sim.substeps, sim._since_snapshot, sim._since_energy,
-            sim._since_adapt, ref is not None, ref[0] if ref else 0.0, ref[1] if ref else 0.0,
+    meta = [VERSION, sim._state.steps, sim.substeps, sim._since_snapshot, g is not None,
+            sim._since_adapt, g.e_a if g else 0.0, g.w_a if g else 0.0, g.t_a if g else 0.0,
             math.nan if sim.omega_tangent is None else sim.omega_tangent, sim.omega_elastic,
             sim.omega_max, sim.dt_bound, has_good]
     kf = {"meta": np.array(meta, dtype=np.float64)}
@@ -142,9 +142,9 @@ def restore(sim, kf: dict) -> None:
         sim._kernel_tail = (sim.substeps, sim.h) + sim._kernel_tail[2:]
         sim._set_adapt_every()
     sim._since_snapshot = int(m["since_snapshot"])
-    sim._since_energy = int(m["since_energy"])
     sim._since_adapt = int(m["since_adapt"])
-    sim._energy_ref = (m["energy_ref_e0"], m["energy_ref_scale"]) if m["energy_ref_set"] else None
+    if m["guard_set"] and sim._guard is not None:
+        sim._guard.e_a, sim._guard.w_a, sim._guard.t_a = m["guard_e_a"], m["guard_w_a"], m["guard_t_a"]
     sim.omega_tangent = None if math.isnan(m["omega_tangent"]) else m["omega_tangent"]
     sim.omega_elastic, sim.omega_max, sim.dt_bound = m["omega_elastic"], m["omega_max"], m["dt_bound"]
     if sim.adaptive_bound:

@@ -28,7 +28,7 @@ from .topology import edges_from_faces, longest_edge
 
 FOOTPRINT_WARN_MB = 1024.0  # a body estimated above this is named in Simulation.warnings
 SNAPSHOT_EVERY = 64     # steps between verified snapshots (core/guard.py: one energy evaluation each, ≈ 1–2 % of a step)
-ADAPT_WORK = 160        # substeps of work per re-estimate (4 iterations ≈ 4 force passes: ≈ 2.5 %)
+ADAPT_WORK = 320        # substeps of work per re-estimate (4 iterations ≈ 4 force passes: ≈ 1.25 %)
 ADAPT_EVERY = (8, 128)  # steps between re-estimates: ADAPT_WORK / substeps, clamped to this range
 ADAPT_ITERS = 4         # warm-started power iterations per re-estimate
 ADAPT_WARMUP = 300      # power iterations at rest (builds the warm start)
@@ -130,6 +130,7 @@ class Simulation:
         self._update_kernel_tail()
         # the divergence guard (core/guard.py): a reduced model anchors it once its modes exist
         self._guard = EnergyBudget(self) if self._guard_at_init else None
+        self._g = np.zeros(3) if scene.forces.gravity is None else np.asarray(scene.forces.gravity, dtype=np.float64)
 
     def _update_kernel_tail(self):
         st, u = self._state, self._model
@@ -677,7 +678,7 @@ class Simulation:
         if why is None and self._guard is not None:
             why = self._guard.verify(self)
         if why is None:
-            self._good = self._state.copy()
+            self._good.load(self._state)       # into its own arrays: no allocation per snapshot
             return
         t = self.time
         self._restore(why, t)
@@ -752,7 +753,7 @@ class Simulation:
 
     # ------------------------------------------------------------------ diagnostics
     def kinetic_energy(self) -> float:
-        return float(0.5 * np.sum(self._mass[:, None] * self._state.v ** 2))
+        return kn.kinetic_gravity_energy(self._state.x, self._state.v, self._X, self._mass, self._g)[0]
 
     def elastic_energy(self) -> float:
         """Elastic energy of the model at the current positions, J."""
@@ -762,8 +763,7 @@ class Simulation:
         """Kinetic + elastic + gravitational potential (relative to rest), J."""
         e = self.kinetic_energy() + self.elastic_energy()
         if self.scene.forces.gravity is not None:
-            g = np.asarray(self.scene.forces.gravity)
-            e -= float(np.sum(self._mass[:, None] * (self._state.x - self._X) * g))
+            e += kn.kinetic_gravity_energy(self._state.x, self._state.v, self._X, self._mass, self._g)[1]
         return e
 
     def stability_margin(self) -> float:
