@@ -128,9 +128,9 @@ class Simulation:
         self._since_snapshot = 0
         self._explicit_code = EXPLICIT.get(self.method, -1)
         self._update_kernel_tail()
+        self._g = np.zeros(3) if scene.forces.gravity is None else np.asarray(scene.forces.gravity, dtype=np.float64)
         # the divergence guard (core/guard.py): a reduced model anchors it once its modes exist
         self._guard = EnergyBudget(self) if self._guard_at_init else None
-        self._g = np.zeros(3) if scene.forces.gravity is None else np.asarray(scene.forces.gravity, dtype=np.float64)
 
     def _update_kernel_tail(self):
         st, u = self._state, self._model
