@@ -348,7 +348,10 @@ def test_a_stiff_flag_whose_stiffest_mode_rises_while_it_shears_runs_10_s_subste
     assert sim.omega_max > 1.1 * omega0                  # the mode did rise ...
     assert sim.substeps > n0                             # ... and the substeps followed it
     assert sim.h == sim.dt / sim.substeps and sim.h <= sim.dt_bound and sim.stability_margin() > 0.0
-    # the running estimate is the stiffest mode of the current tangent stiffness (ARPACK)
+    # the running estimate is the stiffest mode of the current tangent stiffness (ARPACK): compared
+    # at a step where the estimate was just made (re-estimates come every sim.adapt_every steps)
+    while sim._since_adapt != 0:
+        assert step_guarded(sim, 1) is None
     from deform_sim_ros.core.stability import omega_max
     K, _ = sim._springs.jacobians(np.asarray(sim.positions), len(sim.positions))
     exact = omega_max(K, np.asarray(sim.mass), ~sim.pinned)
