@@ -5,6 +5,7 @@
     physics_rate_hz: 1000.0          # Hz; must be 1/(n·dt) with the scene's dt (1 kHz for dt = 1 ms)
     mesh_rate_hz: 30.0               # Hz, /deformable/mesh (0: off)
     diagnostics_rate_hz: 1.0         # Hz
+    max_memory_mb: 0.0               # MB; refuse a body estimated above this (0: half of this machine's memory)
     max_wrench_n: 50.0               # N, clamp of |force| on /probe/wrench
     probe_radius_m: 0.0              # m, 0: the scene's contact.probe_radius
     world_frame: world
@@ -14,6 +15,7 @@
     realtime_priority: 0             # SCHED_FIFO priority of the physics thread (0: off; needs CAP_SYS_NICE)
     executor: events                 # events | single
     max_stamp_lag_ms: 4.0            # ms; stamps further behind ROS time re-anchor (honest time)
+    keyframe_period_s: 1.0           # s between deformable/keyframe (whole state: any recording re-simulates from its first)
     publish_local_model: true        # probe/local_model after every tick (probe_node renders it per pose)
     mesh_publisher: auto             # thread | process (a child process encodes/publishes the mesh) | auto (process from 20 000 triangles)
     column_prefetch: true            # reduced models: residual columns around the probe computed ahead of its touch, in a thread of their own

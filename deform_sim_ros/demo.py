@@ -7,8 +7,9 @@
 The graph of ``launch/teleop.launch.py``, with the same options (``--scene --namespace
 --record/--no-record --params-file --use-sim-time --operator --motion``; ``ros2 launch`` is not
 installable here). Starts, as subprocesses in process groups of their own, ``recorder`` (if the
-package has it), ``sim_node`` (scene sphere_fem, or ``--scene sphere|flag``), ``probe_node`` and
-the operator — by default ``virtual_device`` (a modelled hand holding a simulated device, closed
+package has it), ``sim_node`` (scene sphere_fem, or ``--scene sphere|flag``), ``probe_node`` once
+sim_node has logged "ready", and, once probe_node has, the operator (which moves only once its
+loop is closed: deform_sim_ros/ros/loop_gate.py) — by default ``virtual_device`` (a modelled hand holding a simulated device, closed
 loop: it feels the force), or with ``--operator operator_demo`` the open-loop script — moving
 press for the sphere, push_flag for the flag (``--motion`` overrides), each with its YAML file
 from config/, then ``--params-file`` if given, under ``--namespace`` if given. The recorder
@@ -41,18 +42,22 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 SESSION_TOPICS = ["/operator/pose", "/probe/pose", "/probe/wrench", "/operator/force_feedback",
-                  "/deformable/mesh", "/deformable/probe_applied", "/deformable/time_anchor", "/diagnostics"]
+                  "/deformable/mesh", "/deformable/probe_applied", "/deformable/time_anchor", "/diagnostics",
+                  "/deformable/scene", "/deformable/keyframe", "/probe/local_model"]
+# recorded (what `bag resim` reads: docs/bags.md) but not waited for: keyframes make any start
+# re-simulable, and a scene without contact has no probe/local_model
+NOT_WAITED_FOR = {"/operator/pose", "/deformable/scene", "/deformable/keyframe", "/probe/local_model"}
 GLOBAL_TOPICS = {"/diagnostics", "/clock"}      # not moved by a namespace
 # what sim_node and probe_node publish: the recorder must be matched to these before the operator
 # starts (operator/pose is the operator's own and is picked up when it appears)
-MATCH_BEFORE_OPERATOR = [t for t in SESSION_TOPICS if t != "/operator/pose"]
+MATCH_BEFORE_OPERATOR = [t for t in SESSION_TOPICS if t not in NOT_WAITED_FOR]
 NAMESPACE_RE = re.compile(r"^(/[A-Za-z_][A-Za-z0-9_]*)+$")
 
 
 def in_namespace(topic: str, namespace: str) -> str:
     """The absolute name of a session topic under ``namespace`` ('' or '/robot1')."""
     return topic if not namespace or topic in GLOBAL_TOPICS else namespace + topic
-STARTUP_TIMEOUT_S = 90.0
+STARTUP_TIMEOUT_S = 180.0      # sim_node compiles before "ready": up to 114 s seen on a cold, busy machine
 OPERATORS = ("virtual_device", "operator_demo")
 STOP_TIMEOUT_S = 15.0
 
@@ -141,7 +146,7 @@ class Listener:
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PoseStamped, WrenchStamped
         from rclpy.qos import QoSProfile
-        from std_msgs.msg import Float64MultiArray
+        from std_msgs.msg import Float64MultiArray, String
         from visualization_msgs.msg import Marker
 
         from .ros import cdr
@@ -160,7 +165,8 @@ class Listener:
         types = {"/operator/pose": PoseStamped, "/probe/pose": PoseStamped, "/probe/wrench": WrenchStamped,
                  "/operator/force_feedback": WrenchStamped, "/deformable/mesh": Marker,
                  "/deformable/probe_applied": PoseStamped, "/deformable/time_anchor": Float64MultiArray,
-                 "/diagnostics": DiagnosticArray}
+                 "/diagnostics": DiagnosticArray, "/deformable/scene": String,
+                 "/deformable/keyframe": Float64MultiArray, "/probe/local_model": Float64MultiArray}
         decode = cdr.decode_stamped_vector
 
         def counter(topic):
@@ -333,10 +339,13 @@ def main(argv=None) -> int:
             sim_params["mesh_rate_hz"] = a.mesh_rate
         if a.use_sim_time:
             sim_params["publish_clock"] = "true"
-        children.append(Child("sim_node", _node_argv("sim_node", files("sim_node.yaml"), sim_params, ns),
-                              env, log_dir))
-        children.append(Child("probe_node", _node_argv("probe_node", files("probe.yaml"), dict(sim_time), ns),
-                              env, log_dir))
+        sim = Child("sim_node", _node_argv("sim_node", files("sim_node.yaml"), sim_params, ns), env, log_dir)
+        children.append(sim)
+        # in order, as teleop.launch.py: probe_node once sim_node is ready, the operator once probe_node is
+        _wait(children, lambda: "ready: " in sim.text(), "sim_node did not get ready", deadline)
+        probe = Child("probe_node", _node_argv("probe_node", files("probe.yaml"), dict(sim_time), ns), env, log_dir)
+        children.append(probe)
+        _wait(children, lambda: "ready: " in probe.text(), "probe_node did not get ready", deadline)
         if record:      # the bag holds the session from rest: every publisher matched before the operator moves
             wanted = [f"matched {in_namespace(t, ns)} " for t in MATCH_BEFORE_OPERATOR]
             _wait(children, lambda: all(w in rec.text() for w in wanted),

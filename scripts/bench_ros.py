@@ -38,7 +38,9 @@ C. Force at transport speed (issue 9's goals), in one run with the demo's load (
    /deformable/probe_applied → the /probe/wrench of that step), RMS over the press and the stroke
    / peak |F|. Then the same with a level-5 sphere (10,242 vertices; its physics is slower than
    1 kHz here): the feedback rate at the device vs the physics' real-time factor.
-   ``--json FILE`` writes table C's figures. A control: with ``BENCH_ECHO_STREAMS=3`` the echo
+   The feedback and the echo each reach one reader in this process (table B's own feedback
+   subscription is dropped during C: a second reader of the feedback only, whose callback could
+   run before the tap's). ``--json FILE`` writes table C's figures. A control: with ``BENCH_ECHO_STREAMS=3`` the echo
    node also subscribes probe_node's two other 1 kHz streams (probe/local_model, probe/wrench)
    and ignores them; that did not slow it (echo p50 0.599 / 0.558 ms with them, 0.599 / 0.822 ms
    without, alternating runs at load 1.7–3.2), so the extra streams are not what makes
@@ -129,8 +131,8 @@ class Bench:
         self.op_pub = self.node.create_publisher(PoseStamped, "/operator/pose", qos.HAPTIC_PUB)
         self.wrench_sub = self.node.create_subscription(WrenchStamped, "/probe/wrench", self._on_wrench,
                                                         QoSProfile(depth=100), raw=True)
-        self.node.create_subscription(WrenchStamped, "/operator/force_feedback", self._on_fb,
-                                      QoSProfile(depth=100), raw=True)
+        self.fb_sub_args = (WrenchStamped, "/operator/force_feedback", self._on_fb, QoSProfile(depth=100))
+        self.fb_sub = self.node.create_subscription(*self.fb_sub_args, raw=True)       # table B's
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, QoSProfile(depth=50))
         self.ex = make_executor("events")
         self.ex.add_node(self.node)
@@ -411,7 +413,7 @@ def bench_transport(b: Bench, env, log_dir, seconds, scene, record=True):
     motions = [Motion(kind=k, center=tuple(bd.center), radius=bd.radius, probe_radius=sc.contact.probe_radius,
                       depth=0.005, period=1.0, stroke_angle=0.3) for k in ("press", "stroke")]
     procs = [_start("sim_node", {"scene": scene, "mesh_rate_hz": 30.0}, env, log_dir),
-             _start("probe_node", {"max_force_n": 50.0}, env, log_dir)]   # the model, not the device limit
+             _start("probe_node", {"max_force_n": 20.0}, env, log_dir)]   # the ceiling: the model, not a device limit
     from deform_sim_ros.nodes.probe_node import avoid_shared_memory_stalls
     echo_env = dict(env)
     avoid_shared_memory_stalls(echo_env)                    # the echo's transport is probe_node's
@@ -421,6 +423,10 @@ def bench_transport(b: Bench, env, log_dir, seconds, scene, record=True):
     if record:
         procs.append(_start("recorder", {"output": str(log_dir / f"bag_{Path(str(scene)).stem}_{time.time_ns()}")},
                             env, log_dir))
+    # the feedback and the echo each reach one reader in this process, the tap's: table B's own
+    # feedback subscription would be a second reader of the feedback only, whose callback can run
+    # before the tap's (issue 16: a measurement asymmetry, not probe_node's latency)
+    b.node.destroy_subscription(b.fb_sub)
     tap = TransportTap(b)
     enc = cdr.pose_stamped_encoder("device")
     phase = {"motion": motions[0], "t0": 0.0}
@@ -499,6 +505,7 @@ def bench_transport(b: Bench, env, log_dir, seconds, scene, record=True):
                 "cpu_sim": cpu[procs[0].pid], "cpu_probe": cpu[procs[1].pid], "cpu_echo": cpu[echo.pid]}
     finally:
         tap.close()
+        b.fb_sub = b.node.create_subscription(*b.fb_sub_args, raw=True)
         for p in reversed(procs):
             _stop(p)
 

@@ -309,10 +309,12 @@ def test_a_snapshot_is_never_taken_from_a_state_whose_energy_grew():
     x0, v0 = a.initial()
     sim.set_state(State(x0, v0, 0, np.zeros(3)))
     e0 = sim.energy()
-    sim._energy_ref = (e0, e0)
-    sim._state.v[:] *= 100.0                               # energy × 1e4, far past the allowance
-    sim._snapshot()
-    assert sim._good.steps == 0 and np.array_equal(sim._good.v, v0)
+    X = np.asarray(sim.rest_positions)
+    sim._state.x[:] = X + 100.0 * (x0 - X)                 # energy × 1e4, far past the budget
+    with pytest.raises(SimulationDiverged, match="energy grew"):
+        sim._snapshot()                                    # a failed verification is a divergence
+    assert sim._good.steps == 0 and np.array_equal(sim._good.v, v0) and np.array_equal(sim._good.x, x0)
+    assert np.array_equal(sim.positions, x0) and sim.energy() == pytest.approx(e0)   # ... and back to it
 
 
 def test_forward_euler_on_a_hanging_cloth_is_stopped_with_its_cause_before_it_blows_up():
@@ -331,7 +333,8 @@ def _stiff_flag_soft_shear(**integ):
     """The shipped flag with k = 1e7 N/m and shear 10 N/m: at rest h·ω = 1.785 with 35 substeps;
     as the cloth shears under gravity its stiffest mode rises (springs rotate towards the
     diagonal), which with a bound fixed at rest passes h·ω = 2 near t = 0.11 s."""
-    d = yaml_load((CONFIG_DIR / "flag.yaml").read_text())
+    d = yaml_load((CONFIG_DIR / "flag_paper.yaml").read_text())      # the paper's springs (no buckling)
+    d["forces"] = ["gravity"]
     d["model"].update(stiffness=1.0e7, shear_stiffness=10.0, particle_mass=0.01)
     d["integrator"] = {"method": "symplectic_euler", "dt": 1e-3, **integ}
     return build(d)
@@ -345,7 +348,10 @@ def test_a_stiff_flag_whose_stiffest_mode_rises_while_it_shears_runs_10_s_subste
     assert sim.omega_max > 1.1 * omega0                  # the mode did rise ...
     assert sim.substeps > n0                             # ... and the substeps followed it
     assert sim.h == sim.dt / sim.substeps and sim.h <= sim.dt_bound and sim.stability_margin() > 0.0
-    # the running estimate is the stiffest mode of the current tangent stiffness (ARPACK)
+    # the running estimate is the stiffest mode of the current tangent stiffness (ARPACK): compared
+    # at a step where the estimate was just made (re-estimates come every sim.adapt_every steps)
+    while sim._since_adapt != 0:
+        assert step_guarded(sim, 1) is None
     from deform_sim_ros.core.stability import omega_max
     K, _ = sim._springs.jacobians(np.asarray(sim.positions), len(sim.positions))
     exact = omega_max(K, np.asarray(sim.mass), ~sim.pinned)

@@ -15,19 +15,20 @@ import numpy as np
 from . import kernels as kn
 from .constraints import select_pins
 from .errors import SceneError, SimulationDiverged
-from .contact import C_ACTIVE, C_DEPTH, C_DVEL, C_FOOT, C_LAST, C_LIST_N, C_MODE, C_NORMAL, C_SIZE, PATCH_EDGES, quadrature, vertex_normals_curvature
+from .contact import C_ACTIVE, C_FRESH, C_IN_R, C_DEPTH, C_FOOT, C_LAST, C_LIST_N, C_NORMAL, C_SIZE, PATCH_EDGES, quadrature, vertex_normals_curvature
 from .grid import grid_faces, grid_positions, grid_springs
 from .icosphere import icosphere
 from .integrators import EXPLICIT, ImplicitEuler
 from .model import BodyGeometry, build_elastic_model
 from .scene import Scene, load_scene
+from .footprint import check as check_footprint, check_manifold, surface_counts
+from .guard import EnergyBudget
 from .stability import dt_max, omega_max
 from .topology import edges_from_faces, longest_edge
 
-SNAPSHOT_EVERY = 16     # steps between saved "last good" states
-ENERGY_CHECK_EVERY = 64 # steps between energy-growth checks (when nothing feeds energy in)
-ENERGY_GROWTH = 10.0    # growth beyond this many energy scales with no input is a blow-up
-ADAPT_WORK = 160        # substeps of work per re-estimate (4 iterations ≈ 4 force passes: ≈ 2.5 %)
+FOOTPRINT_WARN_MB = 1024.0  # a body estimated above this is named in Simulation.warnings
+SNAPSHOT_EVERY = 64     # steps between verified snapshots (core/guard.py: one energy evaluation each, ≈ 1–2 % of a step)
+ADAPT_WORK = 320        # substeps of work per re-estimate (4 iterations ≈ 4 force passes: ≈ 1.25 %)
 ADAPT_EVERY = (8, 128)  # steps between re-estimates: ADAPT_WORK / substeps, clamped to this range
 ADAPT_ITERS = 4         # warm-started power iterations per re-estimate
 ADAPT_WARMUP = 300      # power iterations at rest (builds the warm start)
@@ -54,6 +55,8 @@ class State:
             self.contact = np.zeros(C_SIZE)
             self.contact[C_LIST_N] = -1.0
             self.contact[C_LAST] = np.nan
+            self.contact[C_IN_R] = -1.0
+            self.contact[C_FRESH] = 1.0
 
     def copy(self) -> "State":
         return State(self.x.copy(), self.v.copy(), self.steps, self.probe.copy(), self.contact.copy(),
@@ -92,6 +95,8 @@ def _vertex_areas(x, faces, n=None):
 class Simulation:
     """A body from a scene, stepped with the scene's integrator. See docs/architecture.md."""
 
+    _guard_at_init = True
+
     def __new__(cls, scene=None, *args, **kwargs):
         """A scene with ``model.reduction`` builds a :class:`.reduced.ReducedSimulation`."""
         if cls is Simulation and scene is not None and load_scene(scene).model.reduction is not None:
@@ -99,14 +104,22 @@ class Simulation:
             cls = ReducedSimulation
         return super().__new__(cls)
 
-    def __init__(self, scene):
+    def __init__(self, scene, max_memory_mb: float | None = None):
+        """``max_memory_mb``: refuse a body whose estimated footprint exceeds it (core/footprint.py;
+        default half of this machine's memory, or ``DEFORM_SIM_MAX_MEMORY_MB``)."""
         scene = load_scene(scene)
         self.scene = scene
+        self._max_memory_mb = max_memory_mb
+        counts = surface_counts(scene)
+        self.footprint = None if counts is None else check_footprint(scene, *counts, max_memory_mb)
         body = self._build_body(scene)
         self._build_model(scene, body)
         self._build_pins(scene)
         self._build_kernel_args(scene)
         self._configure_integrator(scene)
+        fp = self.footprint
+        if fp is not None and fp.memory_mb > FOOTPRINT_WARN_MB:
+            self.warnings.append(f"a large body: {fp.line()} (estimated before it was built; core/footprint.py)")
         self._rest_state = self._initial_state(scene)
         # the live state's arrays are the ones the kernel steps, for good (see State.load)
         self._state = State.packed(self._rest_state.x, self._rest_state.v, self._prm[kn.P_FOUT:kn.P_FOUT + 3])
@@ -115,19 +128,14 @@ class Simulation:
         self._since_snapshot = 0
         self._explicit_code = EXPLICIT.get(self.method, -1)
         self._update_kernel_tail()
-        # energy-growth guard: only when nothing feeds energy in (no wind; probe still or absent)
-        wind = scene.forces.drag is not None and any(w != 0.0 for w in scene.forces.wind)
-        self._energy_guard = scene.integrator.energy_guard and not wind
-        self._energy_ref = None
-        self._since_energy = 0
-        self._gravity_scale = 0.0
-        if scene.forces.gravity is not None:
-            self._gravity_scale = float(np.sum(self._mass)) * float(np.linalg.norm(scene.forces.gravity)) * self.size
+        self._g = np.zeros(3) if scene.forces.gravity is None else np.asarray(scene.forces.gravity, dtype=np.float64)
+        # the divergence guard (core/guard.py): a reduced model anchors it once its modes exist
+        self._guard = EnergyBudget(self) if self._guard_at_init else None
 
     def _update_kernel_tail(self):
         st, u = self._state, self._model
         self._kernel_tail = (self.substeps, self.h, st.xv, st.contact, self._X, self._mm, u.idx, u.par,
-                             self._faces, self._ct_v, self._ct_q, self._flist, self._prm, self._flg, self._scratch)
+                             self._b_idx, self._b_w, self._aero_table, self._faces, self._ct_v, self._ct_q, self._flist, self._prm, self._flg, self._scratch)
 
     # ------------------------------------------------------------------ build
     def _build_body(self, s: Scene) -> BodyGeometry:
@@ -146,6 +154,8 @@ class Simulation:
             from .mesh_io import load_mesh
             import trimesh
             X, F = load_mesh(b.mesh, b.scale, b.translate, field="body.path")
+            check_manifold(X, F, s.model.type)
+            self.footprint = check_footprint(s, len(X), len(F), self._max_memory_mb)
             E = edges_from_faces(F)
             closed = bool(trimesh.Trimesh(X, F, process=False).is_watertight)
         X = np.ascontiguousarray(X, dtype=np.float64)
@@ -179,6 +189,9 @@ class Simulation:
         self._mass.setflags(write=False)
         self._springs = u.springs
         self._navier = u.extra.get("stencil")
+        bend = u.extra.get("bending")              # cloth bending (core/bending.py), or none
+        self._b_idx = bend.pairs if bend is not None else np.zeros((0, 2), dtype=np.int32)
+        self._b_w = bend.vals if bend is not None else np.zeros((0, 1))
         self._K_linear = None      # linear models build K on first use (ElasticModel.stiffness is memoised)
 
     def _build_pins(self, s: Scene):
@@ -202,6 +215,16 @@ class Simulation:
             flg[kn.F_DRAG] = 1
             prm[kn.P_CA] = s.forces.drag
             prm[kn.P_WIND:kn.P_WIND + 3] = s.forces.wind
+        self._aero_table = np.zeros((2, 3))
+        if s.forces.aero is not None:              # per-face wind load (core/aero.py)
+            from .aero import gust_table
+            a = s.forces.aero
+            flg[kn.F_AERO] = 1
+            prm[kn.P_AERO_QN] = 0.5 * a.density * a.normal_coefficient
+            prm[kn.P_AERO_QT] = 0.5 * a.density * a.friction_coefficient
+            prm[kn.P_AERO_W:kn.P_AERO_W + 3] = a.wind
+            self._aero_table, prm[kn.P_GUST_DT] = gust_table(a.gust_intensity, a.gust_time_scale,
+                                                             float(np.linalg.norm(a.wind)), a.gust_seed)
         if s.model.damping > 0:
             flg[kn.F_DAMP] = 1
             prm[kn.P_C] = s.model.damping
@@ -213,6 +236,10 @@ class Simulation:
             prm[kn.P_POLE_MUK] = s.pole.kinetic_friction
             prm[kn.P_POLE_VTH] = s.pole.bounce_threshold
             prm[kn.P_POLE_X:kn.P_POLE_X + 2] = s.pole.axis_xy
+            flg[kn.F_POLE_EDGES] = int(s.pole.edges)
+            prm[kn.P_POLE_PAPER] = float(s.pole.response == "paper")
+            prm[kn.P_POLE_K] = s.pole.normal_factor
+            prm[kn.P_POLE_BETA] = s.pole.tangent_factor
         if s.floor is not None:
             flg[kn.F_FLOOR] = 1
             prm[kn.P_FLOOR_Z] = s.floor.z
@@ -244,12 +271,13 @@ class Simulation:
             prm[kn.P_LM] = self._model.lam + self._model.mu
         self._prm, self._flg = prm, flg
         n = len(self._X)
-        ct_v = np.zeros((n, 5))
+        ct_v = np.zeros((n, 6))
         ct_v[:self.n_surface] = vertex_normals_curvature(Xs, self._faces, self.edges)
+        ct_v[self.pinned, 5] = 0.0               # the patch presses free vertices only
         self._ct_v = ct_v
         self._ct_q = quadrature(4)
         self._flist = np.zeros(len(self._faces), dtype=np.int32)
-        self._scratch = np.zeros((7, n, 3))      # RK4 stages in rows 0–5, forces in row 6
+        self._scratch = np.zeros((8, n, 3))      # RK4 stages in rows 0–5, forces in row 6, slow forces in 7
         self._f = self._scratch[6]
         self._mm = np.stack([self._mass, self._inv_mass])
 
@@ -266,6 +294,7 @@ class Simulation:
         f = np.zeros_like(x)
         if self._model.code == kn.MODEL_SPRINGS:
             kn.spring_forces(x, np.zeros_like(x), f, self._model.idx, self._model.par)
+            kn.bending_add(x, f, self._b_idx, self._b_w, 1.0)
         else:
             kn.elastic_forces(x, f, self._X, self._model.idx, self._model.par, self._prm, self._flg)
         return f
@@ -290,6 +319,9 @@ class Simulation:
         self.rate_drag = 0.0
         if s.forces.drag is not None and free.any():
             self.rate_drag = 2.0 * s.forces.drag * float(np.linalg.norm(s.forces.wind)) / float(np.min(self._mass[free]))
+        if s.forces.aero is not None:
+            from .aero import damping_rate
+            self.rate_drag += damping_rate(s.forces.aero, self.vertex_area, self._mass, free)
         self.mode_damping = s.model.damping + self.rate_spring_damping + self.rate_drag
         damping_for_bound = self.mode_damping
         r_min = 0.0
@@ -301,6 +333,15 @@ class Simulation:
                 k = self._springs.par[:, 1]
                 r_min = float(np.min(self._springs.par[k > 0, 2] / k[k > 0])) if np.any(k > 0) else 0.0
             damping_for_bound = s.model.damping + r_min * self.omega_elastic ** 2
+            bend = self._model.extra.get("bending")
+            if bend is not None and r_min > 0:
+                # bending has no β: xᵀDx/xᵀKx ≥ r_min (1 − ω_b²/ω_m²) with ω_b bending's own
+                # stiffest mode, so h < min(c/ω_b², c/ω_max² + r_min (1 − ω_b²/ω_max²))
+                wb2 = omega_max(bend.stiffness(len(self._X)), self._mass, free) ** 2
+                r_min *= max(0.0, 1.0 - wb2 / max(self.omega_elastic ** 2, 1e-300))
+                damping_for_bound = s.model.damping + r_min * self.omega_elastic ** 2
+                if wb2 > 0:
+                    damping_for_bound = min(damping_for_bound, s.model.damping * self.omega_elastic ** 2 / wb2)
         self._r_min = r_min if it.method == "forward_euler" else None
         self.omega_elastic_rest = self.omega_elastic
         self.dt_bound = dt_max(it.method, self.omega_max, damping_for_bound)
@@ -328,6 +369,27 @@ class Simulation:
         self.h = it.dt / n_sub
         self._implicit = ImplicitEuler(self, self.h) if it.method == "implicit_euler" else None
         self._configure_adaptive(s)
+        self._configure_slow_forces(s)
+
+    SLOW_MAX = 0.2   # dt·ω (and dt·rate) below which the cloth's slow forces are held over a step
+
+    def _configure_slow_forces(self, s: Scene):
+        """Multirate for the cloth components (:func:`.kernels.step_explicit`, ``F_SLOW``): with an
+        explicit method, bending and the aero load are evaluated once per step and held over its
+        substeps when dt·ω_b ≤ SLOW_MAX (ω_b bending's own stiffest mode, rad/s) and
+        dt·rate_aero ≤ SLOW_MAX (its damping rate, 1/s): the substeps are there for the springs,
+        and these forces change little within one dt. Otherwise they are evaluated every substep."""
+        self.omega_bending = 0.0
+        bend = self._model.extra.get("bending")
+        if bend is not None and np.any(~self.pinned):
+            self.omega_bending = omega_max(bend.stiffness(len(self._X)), self._mass, ~self.pinned)
+        rate = 0.0
+        if s.forces.aero is not None:
+            from .aero import damping_rate
+            rate = damping_rate(s.forces.aero, self.vertex_area, self._mass, ~self.pinned)
+        slow = (self.method in EXPLICIT and (bend is not None or s.forces.aero is not None)
+                and self.dt * self.omega_bending <= self.SLOW_MAX and self.dt * rate <= self.SLOW_MAX)
+        self._flg[kn.F_SLOW] = int(slow)
 
     # ------------------------------------------------------------------ state-following bound
     def _bound_for(self, omega_elastic: float) -> float:
@@ -395,7 +457,8 @@ class Simulation:
         self._pi_z = np.zeros((n, 3))
         self._pi_y = np.zeros((n, 3))
         self.omega_tangent = math.sqrt(max(kn.tangent_power_iteration(
-            self._X, self._springs.idx, self._springs.par, self._sqrt_inv_mass, self._pi_z, self._pi_y, ADAPT_WARMUP), 0.0))
+            self._X, self._springs.idx, self._springs.par, self._b_idx, self._b_w, self._sqrt_inv_mass, self._pi_z,
+            self._pi_y, ADAPT_WARMUP), 0.0))
 
     def _set_adapt_every(self):
         self.adapt_every = min(max(ADAPT_WORK // self.substeps, ADAPT_EVERY[0]), ADAPT_EVERY[1])
@@ -403,7 +466,8 @@ class Simulation:
     def _adapt_substeps(self, iters: int = ADAPT_ITERS):
         """Re-estimate ω_el on the current state and re-choose the substep count (see above)."""
         it = self.scene.integrator
-        lam = kn.tangent_power_iteration(self._state.x, self._springs.idx, self._springs.par, self._sqrt_inv_mass,
+        lam = kn.tangent_power_iteration(self._state.x, self._springs.idx, self._springs.par, self._b_idx, self._b_w,
+                                         self._sqrt_inv_mass,
                                          self._pi_z, self._pi_y, iters)
         self.omega_tangent = math.sqrt(max(lam, 0.0))
         bound = self._bound_for(self.omega_tangent)
@@ -491,8 +555,6 @@ class Simulation:
     def set_probe(self, center, radius: float | None = None) -> None:
         """Place the spherical tool (centre in m, world frame) for the next steps; None removes it."""
         if center is None:
-            if self._flg[kn.F_PROBE]:
-                self._energy_ref = None
             self._flg[kn.F_PROBE] = 0
             return
         if self.scene.contact is None:
@@ -500,8 +562,6 @@ class Simulation:
         c = np.asarray(center, dtype=np.float64)
         if c.shape != (3,) or not np.all(np.isfinite(c)):
             raise ValueError(f"probe centre: got {center!r}; allowed: three finite numbers (m)")
-        if self._flg[kn.F_PROBE] == 0 or not np.array_equal(c, self._prm[kn.P_PROBE:kn.P_PROBE + 3]):
-            self._energy_ref = None                # the tool moved: it can do work on the body
         self._prm[kn.P_PROBE:kn.P_PROBE + 3] = c
         if radius is not None:
             if not (math.isfinite(radius) and radius > 0):
@@ -542,33 +602,25 @@ class Simulation:
     def step(self, n: int = 1) -> None:
         """Advance ``n`` steps of ``dt`` (each of ``substeps`` substeps).
 
-        Raises :class:`SimulationDiverged` (after restoring the last good state, at most
-        ``SNAPSHOT_EVERY`` steps old, or the state at the start of this call) when positions
-        become non-finite or leave ten body sizes, or — with ``integrator.energy_guard`` and
-        nothing feeding energy in (no wind, the probe still or absent) — when the energy grows by
-        more than ``ENERGY_GROWTH`` energy scales (checked every ``ENERGY_CHECK_EVERY`` steps).
+        Every ``SNAPSHOT_EVERY`` steps the state is verified (:mod:`.guard`: finite, bounded, and
+        its energy within what the work done on the body explains) and kept as the snapshot to
+        return to. Raises :class:`SimulationDiverged` when positions become non-finite or leave
+        ten body sizes, or a state fails that budget; the body has then been restored
+        (:meth:`_restore`: the last verified snapshot, or rest after repeated divergences, the
+        proxy letting go of its press over ``contact.reacquire_time``) and can be stepped on.
         With :attr:`adaptive_bound`, every :attr:`adapt_every` steps the stiffest mode is re-estimated
         on the current state and ``substeps``, ``h``, ``dt_bound`` and ``omega_max`` follow it
         (:meth:`_configure_adaptive`).
         """
-        if self._since_snapshot >= SNAPSHOT_EVERY:
-            self._snapshot()
-        if not self._energy_guard and not self.adaptive_bound:
-            return self._advance(n)
         target = self._state.steps + n
         while self._state.steps < target:
-            k = target - self._state.steps
-            if self._energy_guard:
-                k = min(k, ENERGY_CHECK_EVERY - self._since_energy)
+            if self._since_snapshot >= SNAPSHOT_EVERY:
+                self._snapshot()
+            k = min(target - self._state.steps, SNAPSHOT_EVERY - self._since_snapshot)
             if self.adaptive_bound:
                 k = min(k, self.adapt_every - self._since_adapt)
             try:
                 self._advance(k)
-                if self._energy_guard:
-                    self._since_energy += k
-                    if self._since_energy >= ENERGY_CHECK_EVERY:
-                        self._since_energy = 0
-                        self._check_energy()
             except SimulationDiverged as exc:
                 if not self._recover(exc):
                     raise
@@ -595,61 +647,64 @@ class Simulation:
                              f"with {self.substeps} substeps")
         return True
 
-    def _check_energy(self):
-        """Stop when the energy grew far beyond its scale while nothing fed energy in."""
-        cst = self._state.contact
-        if cst[C_ACTIVE] and (cst[C_MODE] or cst[C_DVEL]):
-            self._energy_ref = None           # the proxy is still moving in: it does work
-            return
-        e = self.energy()
-        if self._energy_ref is None:
-            scale = abs(e) + self.kinetic_energy() + abs(self.elastic_energy()) + self._gravity_scale + 1e-9
-            self._energy_ref = (e, scale)
-            return
-        e0, scale = self._energy_ref
-        if e - e0 > ENERGY_GROWTH * scale:
-            t = self.time
-            self._restore()
-            raise SimulationDiverged(f"energy grew from {e0:.4g} J to {e:.4g} J with no energy input "
-                                     f"({self.method}, h={self.h:g} s)", t)
-
     def _advance(self, n):
         st = self._state
+        self._prm[kn.P_STEP] = st.steps                  # the gusts' clock (core/aero.py, kernels.P_TIME)
         if self._implicit is None:
             status, done = kn.step_explicit(self._explicit_code, n, *self._kernel_tail)
         else:
             status, done = self._implicit.advance(n)
         if status != kn.S_OK:
             t = (st.steps + done + 1) * self.dt
-            self._restore()
             cause = "non-finite position (NaN/Inf)" if status == kn.S_NONFINITE else \
                 f"displacement beyond {self._prm[kn.P_DMAX]:.3g} m (ten body sizes)"
-            raise SimulationDiverged(f"{cause} with {self.method}, h={self.h:g} s", t)
+            cause = f"{cause} with {self.method}, h={self.h:g} s"
+            self._restore(cause, t)
+            raise SimulationDiverged(cause, t)
         st.steps += n
         self._since_snapshot += n
 
+    # ------------------------------------------------------------------ the guard (core/guard.py)
     def _is_good(self) -> bool:
-        """A state worth restoring: finite, bounded and — when the energy guard has a reference —
-        not grown beyond it (a guard that restores a blown-up state never recovers)."""
+        """Finite and bounded (the budget is :meth:`.guard.EnergyBudget.verify`)."""
         st = self._state
-        if kn.check_state(st.x, self._X, self._prm[kn.P_DMAX], self._prm) != kn.S_OK or not np.all(np.isfinite(st.v)):
-            return False
-        if self._energy_ref is not None:
-            e0, scale = self._energy_ref
-            if self.energy() - e0 > ENERGY_GROWTH * scale:
-                return False
-        return True
+        return kn.check_state(st.x, self._X, self._prm[kn.P_DMAX], self._prm) == kn.S_OK and bool(np.all(np.isfinite(st.v)))
 
     def _snapshot(self):
-        if self._is_good():
-            self._good = self._state.copy()
+        """Keep the current state as the one to return to, if it is verified; a state that
+        fails the check is a divergence (restored, then SimulationDiverged)."""
         self._since_snapshot = 0
+        why = None if self._is_good() else "non-finite or unbounded state"
+        if why is None and self._guard is not None:
+            why = self._guard.verify(self)
+        if why is None:
+            self._good.load(self._state)       # into its own arrays: no allocation per snapshot
+            return
+        t = self.time
+        self._restore(why, t)
+        raise SimulationDiverged(why, t)
 
-    def _restore(self):
-        self._state.load(self._good)
+    @property
+    def recoveries(self) -> int:
+        """Divergences recovered from since the simulation was built (each restored the body)."""
+        return 0 if self._guard is None else self._guard.recoveries
+
+    @property
+    def last_recovery(self) -> str:
+        return "" if self._guard is None else self._guard.last_recovery
+
+    def _restore(self, cause: str = "divergence", t: float | None = None):
+        """Back to the last verified snapshot, or to rest after repeated divergences; the proxy
+        lets go of its press over its re-acquisition time (:meth:`.guard.EnergyBudget.recover`)."""
+        steps = self._state.steps
+        if self._guard is not None:
+            where = self._guard.recover(self, cause, self.time if t is None else t, to_rest=not self.adaptive_bound)
+            if where == "rest":
+                self._state.steps = steps          # simulated time goes on from where it was
+        else:
+            self._state.load(self._good)
         if self._implicit is not None:
             self._implicit.reset()
-        self._energy_ref = None
         self._since_snapshot = 0
         if kn.check_state(self._state.x, self._X, self._prm[kn.P_DMAX], self._prm) != kn.S_OK:
             self._state.load(self._rest_state)      # never happens with a good snapshot; rest is good
@@ -659,10 +714,11 @@ class Simulation:
         """Back to the scene's initial state, probe removed, time 0."""
         self._state.load(self._rest_state)
         self._good = self._state.copy()
-        self._energy_ref = None
         kn.check_state(self._state.x, self._X, self._prm[kn.P_DMAX], self._prm)
         self._since_snapshot = 0
         self._flg[kn.F_PROBE] = 0
+        if self._guard is not None:
+            self._guard.anchor(self)
         if self._implicit is not None:
             self._implicit.reset()
 
@@ -690,13 +746,14 @@ class Simulation:
         if state.x.shape != self._X.shape or state.v.shape != self._X.shape:
             raise ValueError(f"state: got shapes {state.x.shape}, {state.v.shape}; allowed: {self._X.shape}")
         self._state.load(state)
-        self._energy_ref = None
         kn.check_state(self._state.x, self._X, self._prm[kn.P_DMAX], self._prm)
+        if self._guard is not None:
+            self._guard.anchor(self)              # a state given by the caller is the new reference
         self._snapshot()
 
     # ------------------------------------------------------------------ diagnostics
     def kinetic_energy(self) -> float:
-        return float(0.5 * np.sum(self._mass[:, None] * self._state.v ** 2))
+        return kn.kinetic_gravity_energy(self._state.x, self._state.v, self._X, self._mass, self._g)[0]
 
     def elastic_energy(self) -> float:
         """Elastic energy of the model at the current positions, J."""
@@ -706,8 +763,7 @@ class Simulation:
         """Kinetic + elastic + gravitational potential (relative to rest), J."""
         e = self.kinetic_energy() + self.elastic_energy()
         if self.scene.forces.gravity is not None:
-            g = np.asarray(self.scene.forces.gravity)
-            e -= float(np.sum(self._mass[:, None] * (self._state.x - self._X) * g))
+            e += kn.kinetic_gravity_energy(self._state.x, self._state.v, self._X, self._mass, self._g)[1]
         return e
 
     def stability_margin(self) -> float:

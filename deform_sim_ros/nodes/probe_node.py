@@ -14,9 +14,30 @@ freely), data=false re-engages without a jump (deform_sim_ros.ros.teleop).
 Pose path: each accepted operator pose is mapped (scale, rotation, offset, workspace box) and
 published at once, keeping the operator's header stamp. Rejected (deform_sim_ros.ros.pose_guard):
 NaN/Inf components, a non-unit quaternion, a frame_id other than ``device_frame`` (or empty),
-and jumps faster than ``max_speed_mps`` by receive time; a lasting offset is re-acquired by moving
-the probe towards the device at ``reacquire_speed_mps``. Warned once per cause, counted in
-/diagnostics, never passed on.
+and jumps faster than ``max_speed_mps`` by receive time (a jump that lasts ``reacquire_hold_s``
+is re-acquired). Logged at most once per cause every 5 s (with the count since the last line),
+counted in /diagnostics, never passed on.
+
+Re-acquisition (deform_sim_ros.ros.reacquire): the first pose, the first after a gap longer than
+``stale_timeout_s`` (a restarted or newly connected device), a sustained jump and the first pose
+after a live mapping change (scale, offset, rotation, workspace) are never followed in a step:
+the probe starts where it is — its last published centre, or for a restarted probe_node the
+simulation's probe (the centre of the last probe/local_model) — and closes its offset from the
+device along the critically damped path of the simulation's proxy (time constant
+``reacquire_time_s``, offset speed ≤ ``reacquire_speed_mps``), the device's own motion passed
+through at once. Only a first pose with nothing known of the simulation's probe is taken as is
+(the simulation's proxy then presses in along the same path).
+
+The loop closes in order: before a first probe/wrench or probe/local_model arrives nothing is
+published on operator/force_feedback (a device that never got a command renders none), so an
+operator's first feedback says that the simulation is there (virtual_device and operator_demo
+wait for it before they move).
+
+Real drivers (deform_sim_ros.ros.device_io, docs/devices.md): ``device_profile`` geomagic_touch
+takes the driver's ``pose`` (PoseStamped) instead of ``operator/pose`` and also sends the feedback
+on its ``force_command`` (WrenchStamped); force_dimension takes ``robot/feedback/position``
+(Point, stamped with its receive time) and ``robot/feedback/velocity`` (Vector3) and sends
+``robot/command/force`` (Vector3); ``device_namespace`` moves them.
 
 Parameters are live (``ros2 param set``): the mapping (scale, offset, rotation, workspace), the
 force shaping (force_scale, max_force_n, max_force_rate_n_per_s), the guard (max_speed_mps),
@@ -33,7 +54,10 @@ is published at once, stamped with the operator pose's stamp: the force for the 
 has now, one hop after it, at the device's rate whatever the physics rate; at x = x₀ it is the
 simulation's force. With ``local_model`` false, or while no local model arrives (a sim_node with
 ``publish_local_model`` false), f_d is published on every /probe/wrench instead, stamped with the
-wrench's stamp (the simulated time of the step). A watchdog at
+wrench's stamp (the simulated time of the step). ``local_model_type: mediated`` renders the
+operator side's own contact model instead (MediatedContactModel: model-mediated
+teleoperation, for a probe_node beside the device with the network towards sim_node; late
+updates drift it, never step it; docs/teleop.md). A watchdog at
 ``watchdog_rate_hz`` publishes zero force while the input is stale: no operator pose for
 ``stale_timeout_s`` (the probe then holds where it is), no wrench for ``stale_timeout_s``, or
 the clutch is disengaged. Torque is always zero (3-DOF devices).
@@ -53,16 +77,38 @@ from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import SetBool
 
-from ..ros import cdr, qos
+from ..ros import cdr, device_io, qos
 from ..ros import params as P
 from ..ros.executor import EXECUTORS, main_exit
 from ..ros.feedback import ForceShaper
-from ..ros.local_model import LOCAL_MODEL_FIELDS, LocalContactModel
-from ..ros.pose_guard import PoseGuard
+from ..ros.local_model import LOCAL_MODEL_FIELDS, LocalContactModel, MediatedContactModel
+from ..ros.pose_guard import JUMP, PoseGuard
+from ..ros.quiet_log import QuietLog
+from ..ros.reacquire import Reacquisition, device_step
 from ..ros.rate import RateLoop
 from ..ros.teleop import TeleopMap, quat_from_rpy
 
 GIL_SWITCH_INTERVAL_S = 5e-4  # as sim_node: a thread waiting for the GIL gets it within ~0.5 ms (default 5 ms)
+
+# Bounds a device can trust (issue 16, goal 5). The output is sat(force_scale · Rᵀ f) with
+# |sat(f)| ≤ max_force_n, so no force_scale can put more than max_force_n on the device, and
+# max_force_n itself stops at MAX_FORCE_CEILING_N. No positive value may silently zero the output:
+# each floor is the least value that still renders a force a hand can feel.
+MAX_FORCE_CEILING_N = 20.0       # hard ceiling of max_force_n: a large desktop device's peak (Force
+                                 # Dimension omega.x: 12 N, sigma.7: 20 N); above that it is a robot arm
+MIN_FORCE_N = 0.01               # below 10 mN no desktop device renders a force (a Touch's own Coulomb
+                                 # friction is ~0.04 N): a smaller max_force_n would silently zero it
+MIN_FORCE_SCALE = 0.01           # a scale below 1 % renders a 5 N contact as < 50 mN: no feedback
+MIN_FORCE_RATE_N_PER_S = 1.0     # slower, and a 3.3 N contact takes longer than 3 s to be felt
+MIN_STALE_TIMEOUT_S = 0.01       # shorter than ten 1 kHz periods: ordinary jitter would zero the feedback
+MAX_STALE_TIMEOUT_S = 0.5        # longer, and a silent operator is pushed by a force half a second old
+SOFT_START_TAUS = 10.0           # the soft start lasts ≥ 10 reacquire_time_s: the critically damped rest
+                                 # (1 + 10)·e^{−10} = 5·10⁻⁴ of the offset (simulation's proxy, same τ)
+SOFT_START_QUIET_S = 0.1         # ... and until the feedback has been on target for 0.1 s (a simulation that
+                                 # lags under load holds its force, then steps: on target is not enough)
+SOFT_START_FRESH_S = 0.02        # ... counting only while the simulation answers (its last message ≤ 20 ms old)
+MIN_TICK_S = 1e-3                # one 1 kHz device tick
+SOFT_START_MAX_EXTRA_S = 2.0     # it ends ≤ 2 s later even off target (a contact whose own force steps)
 
 SPEC = [
     P.Param("scale", 1.0, "world metres per device metre", "", low=0.0, high=100.0, low_open=True),
@@ -76,19 +122,27 @@ SPEC = [
             low=-100, high=100),
     P.Param("workspace_max", [1.0, 1.0, 1.5], "upper corner of the world workspace box", "m", length=3,
             low=-100, high=100),
-    P.Param("force_scale", 1.0, "device newtons per world newton", "", low=0.0, high=100.0),
-    P.Param("max_force_n", 3.3, "saturation of |force feedback| (Geomagic Touch peak: 3.3 N)", "N",
-            low=0.0, high=100.0, low_open=True),
+    P.Param("force_scale", 1.0, "device newtons per world newton (the output is saturated at max_force_n "
+            "after scaling: no scale exceeds it)", "", low=MIN_FORCE_SCALE, high=100.0),
+    P.Param("max_force_n", 3.3, "saturation of |force feedback|: the device's limit (Geomagic Touch peak: "
+            f"3.3 N; hard ceiling {MAX_FORCE_CEILING_N:g} N, floor {MIN_FORCE_N:g} N)", "N",
+            low=MIN_FORCE_N, high=MAX_FORCE_CEILING_N),
     P.Param("max_force_rate_n_per_s", 500.0, "limit of |d(force feedback)/dt|", "N/s",
-            low=0.0, high=1.0e6, low_open=True),
+            low=MIN_FORCE_RATE_N_PER_S, high=1.0e6),
     P.Param("stale_timeout_s", 0.1, "no operator pose (or wrench) for this long: zero feedback, probe holds",
-            "s", low=0.0, high=10.0, low_open=True),
+            "s", low=MIN_STALE_TIMEOUT_S, high=MAX_STALE_TIMEOUT_S),
     P.Param("max_speed_mps", 2.0, "device poses implying a faster motion (by receive time) are rejected", "m/s",
             low=0.0, high=100.0, low_open=True),
     P.Param("reacquire_hold_s", 0.1, "a device offset from the probe lasting this long is re-acquired", "s",
             low=0.0, high=10.0),
-    P.Param("reacquire_speed_mps", 0.1, "speed at which the probe moves towards an offset device", "m/s",
-            low=0.0, high=100.0, low_open=True),
+    P.Param("reacquire_speed_mps", 0.1, "largest speed at which a re-acquiring probe closes its offset from "
+            "the device (world)", "m/s", low=0.001, high=2.0),
+    P.Param("reacquire_time_s", 0.05, "time constant 1/ω of the critically damped re-acquisition (first pose, "
+            "after a gap, a jump or a mapping change; as the scene's contact.reacquire_time)", "s",
+            low=0.005, high=2.0),
+    P.Param("reacquire_force_rate_n_per_s", 100.0, "soft start: limit of |d(force feedback)/dt| per device tick "
+            "while re-acquiring (and for 10 reacquire_time_s after a first pose, while the simulation's proxy "
+            "presses in), until the feedback is on target", "N/s", low=MIN_FORCE_RATE_N_PER_S, high=1.0e6),
     P.Param("world_frame", "world", "frame_id of probe/pose",
             read_only="the frames of a running session's messages do not change"),
     P.Param("device_frame", "device", "frame_id of operator/force_feedback",
@@ -98,12 +152,21 @@ SPEC = [
     P.Param("vector3_command_topic", "",
             "also publish the feedback force as geometry_msgs/Vector3 here (empty: off)",
             read_only="the driver publishers are created at start-up"),
+    *device_io.PARAMS,
     P.Param("local_model", True, "render the force at every operator pose from sim_node's probe/local_model "
             "(force at transport speed; false, or no local model received: feedback on every probe/wrench)"),
     P.Param("local_model_exponent", 1.0, "power law F ∝ δ^p of the local model (ros/local_model.py)", "",
             low=0.5, high=3.0),
     P.Param("local_model_max_stiffness", 1.0e4, "bound of the local model's dF/dδ", "N/m",
             low=0.0, high=1.0e7, low_open=True),
+    P.Param("local_model_type", "tracking", "tracking: the simulation's force extrapolated about its last "
+            "pose (probe_node beside sim_node); mediated: the operator side's own contact model, updated "
+            "passively from late results (probe_node beside the device, the network towards sim_node: "
+            "model-mediated teleoperation, ros/local_model.py MediatedContactModel)",
+            choices=("tracking", "mediated"), read_only="the local model is built at start-up"),
+    P.Param("mediated_prior_stiffness", 6000.0, "mediated model: stiffness K of F = K·δ^1.5 before the first "
+            "contact update (sphere_fem: 6.1e3)", "N/m^1.5", low=0.0, high=1.0e9, low_open=True,
+            read_only="the local model is built at start-up"),
     P.Param("watchdog_rate_hz", 200.0, "rate of the staleness check", "Hz", low=1.0, high=2000.0),
     P.Param("diagnostics_rate_hz", 1.0, "rate of /diagnostics", "Hz", low=0.01, high=100.0),
     P.Param("executor", "events", "rclpy executor", choices=EXECUTORS,
@@ -136,21 +199,40 @@ class ProbeNode(Node):
         p = self.p = P.declare(self, SPEC)
         check_mapping(p)
         self.executor_kind = p.executor
+        self.log = QuietLog(self.get_logger())      # ≤ 1 line per cause per second; counts in /diagnostics
         self.map = TeleopMap(p.scale, p.offset, rotation_of(p), p.workspace_min, p.workspace_max)
-        self.guard = PoseGuard(p.max_speed_mps, p.device_frame, p.reacquire_speed_mps, p.reacquire_hold_s)
+        self.guard = PoseGuard(p.max_speed_mps, p.device_frame, reacquire_hold_s=p.reacquire_hold_s,
+                               gap_s=p.stale_timeout_s)
+        self.reacq = Reacquisition(p.reacquire_time_s, p.reacquire_speed_mps)
+        self._p_out: tuple[float, float, float] | None = None     # the last published probe centre, world
+        self._reacquire_from: tuple[float, float, float] | None = None   # set by a mapping change
+        self._soft = False              # soft start of the force (reacquire_force_rate_n_per_s) on
+        self._soft_until = 0.0
+        self._soft_quiet: float | None = None   # since when the soft-started feedback is on target
+        self._pose_ts = self._pose_t = 0.0      # stamp and receive time of the previous pose
+        self._stamp_base: int | None = None
         self.shaper = ForceShaper(p.force_scale, p.max_force_n, p.max_force_rate_n_per_s)
         self._lock = threading.Lock()
         self._last_pose_rx: float | None = None
         self._last_wrench_rx: float | None = None
         self._last_model_rx: float | None = None
-        self.model = LocalContactModel(k_max=p.local_model_max_stiffness, exponent=p.local_model_exponent,
-                                       stale_s=p.stale_timeout_s)
+        if p.local_model_type == "mediated":
+            self.model = MediatedContactModel(prior_stiffness=p.mediated_prior_stiffness)
+        else:
+            self.model = LocalContactModel(k_max=p.local_model_max_stiffness, exponent=p.local_model_exponent,
+                                           stale_s=p.stale_timeout_s)
         self._last_feedback_tx = 0.0
         self._stale = True
         self.n = {"poses": 0, "published": 0, "clamped": 0, "wrenches": 0, "feedback": 0,
-                  "stale_events": 0, "bad_wrench": 0, "models": 0, "bad_model": 0, "rendered": 0}
+                  "stale_events": 0, "bad_wrench": 0, "models": 0, "bad_model": 0, "rendered": 0,
+                  "reacquired": 0}
         self._peak_feedback = 0.0
         self._pose_enc = cdr.pose_stamped_encoder(p.world_frame)
+        lm = cdr.Float64ArrayEncoder(",".join(LOCAL_MODEL_FIELDS), len(LOCAL_MODEL_FIELDS))
+        self._lm_prefix = lm._prefix            # how sim_node encodes it: its bytes before the data
+        self._lm_n = len(self._lm_prefix)
+        self._lm_struct = lm._struct
+        self._lm_len = self._lm_n + lm._struct.size
         self._fb_enc = cdr.wrench_stamped_encoder(p.device_frame)
 
         # relative names: `-r __ns:=/robot1` moves them; /diagnostics stays global
@@ -161,8 +243,9 @@ class ProbeNode(Node):
         self.pub_vec_cmd = (self.create_publisher(Vector3, p.vector3_command_topic, qos.HAPTIC_PUB)
                             if p.vector3_command_topic else None)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", qos.DIAGNOSTICS)
-        self.create_subscription(PoseStamped, "operator/pose", self._on_operator_pose,
-                                 qos.HAPTIC_SUB, raw=True)
+        # the device's pose (and velocity) in, its force command out: the profile's topics
+        self.device = device_io.DeviceIO(self, p.device_profile, p.device_namespace, self._on_operator_pose,
+                                         self.log, qos.HAPTIC_SUB, qos.HAPTIC_PUB)
         self.create_subscription(WrenchStamped, "probe/wrench", self._on_wrench, qos.HAPTIC_SUB, raw=True)
         self.create_subscription(Float64MultiArray, "probe/local_model", self._on_local_model,
                                  qos.HAPTIC_SUB, raw=True)
@@ -179,18 +262,22 @@ class ProbeNode(Node):
         with self._lock:
             if changed.keys() & set(MAPPING):
                 self.map.set_mapping(p.scale, p.offset, rotation_of(p), p.workspace_min, p.workspace_max)
+                self._reacquire_from = self._p_out   # the next pose re-acquires from where the probe is
             if changed.keys() & set(SHAPING):
                 self.shaper.set_limits(p.force_scale, p.max_force_n, p.max_force_rate_n_per_s)
-            if changed.keys() & {"local_model_exponent", "local_model_max_stiffness", "stale_timeout_s"}:
+            if (changed.keys() & {"local_model_exponent", "local_model_max_stiffness", "stale_timeout_s"}
+                    and isinstance(self.model, LocalContactModel)):
                 self.model.exponent = p.local_model_exponent
                 self.model.k_max = p.local_model_max_stiffness
                 self.model.stale_s = p.stale_timeout_s
             if "max_speed_mps" in changed:
                 self.guard.max_speed = p.max_speed_mps
-            if "reacquire_speed_mps" in changed:
-                self.guard.reacquire_speed = p.reacquire_speed_mps
+            if changed.keys() & {"reacquire_speed_mps", "reacquire_time_s"}:
+                self.reacq.set_limits(p.reacquire_time_s, p.reacquire_speed_mps)
             if "reacquire_hold_s" in changed:
                 self.guard.reacquire_hold = p.reacquire_hold_s
+            if "stale_timeout_s" in changed:
+                self.guard.gap = p.stale_timeout_s
         if "watchdog_rate_hz" in changed:
             self._watchdog.set_rate(p.watchdog_rate_hz)
         if "diagnostics_rate_hz" in changed:
@@ -202,7 +289,8 @@ class ProbeNode(Node):
         self._diag.start()
         self.get_logger().info(
             f"ready: scale {self.p.scale}, offset {self.p.offset} m, max force {self.p.max_force_n} N, "
-            f"stale after {self.p.stale_timeout_s} s, max speed {self.p.max_speed_mps} m/s")
+            f"stale after {self.p.stale_timeout_s} s, max speed {self.p.max_speed_mps} m/s; "
+            f"{self.device.describe()}")
 
     def close(self):
         for loop in (self._watchdog, self._diag):   # both asked first: their last ticks overlap
@@ -220,35 +308,91 @@ class ProbeNode(Node):
         try:
             sec, nsec, fid, v = cdr.decode_stamped_vector(buf, 7)
         except ValueError as e:
-            self.get_logger().error(f"/operator/pose: {e}", throttle_duration_sec=1.0)
+            self.log.error("bad_pose", f"{self.device.topics.pose}: {e}")
             return
         self.n["poses"] += 1
         with self._lock:
             pos, reason = self.guard.filter(v[0:3], v[3:7], now, fid)
         if pos is None:
-            if self.guard.new_cause:                # once per cause; /diagnostics counts them all
+            held = self.guard.should_log(reason, now)   # ≤ 1 line per cause per 5 s; /diagnostics counts all
+            if held is not None:
+                more = f"; {held} more since the last line" if held else ""
                 self.get_logger().warning(
-                    f"/operator/pose rejected ({reason}): frame {fid!r}, position {v[0:3]}, orientation "
-                    f"{v[3:7]}; further ones of this cause are counted in /diagnostics, not logged")
+                    f"{self.device.topics.pose} rejected ({reason}): frame {fid!r}, position {v[0:3]}, "
+                    f"orientation {v[3:7]} (expected frame {self.p.device_frame!r} or '', finite values, a unit "
+                    f"quaternion, at most {self.p.max_speed_mps} m/s){more}; at most one line per cause every 5 s, "
+                    f"all counted in /diagnostics")
             return
         with self._lock:
             self._last_pose_rx = now
-            world = self.map.update(pos, v[3:7])
-        if world is None:                       # clutch disengaged: the probe holds
-            return
-        self.n["clamped"] += self.map.clamped
-        pw, qw = world
-        with self._lock:
+            world = self.map.update_xyz(pos, v[3:7])
+            if world is None:                   # clutch disengaged: the probe holds
+                return
+            self.n["clamped"] += self.map.clamped
+            pd, qw = world
+            start = self._reacquire_from
+            self._reacquire_from = None
+            if start is None and reason is not None:        # first, gap, sustained jump: never a step
+                start = self._p_out if self._p_out is not None else self._sim_probe()
+            ts_ns = sec * 1_000_000_000 + nsec  # the device's clock: smooth per device tick
+            if self._stamp_base is None:
+                self._stamp_base = ts_ns
+            ts = (ts_ns - self._stamp_base) * 1e-9  # s since the first stamp: exact to the ns
+            h = device_step(ts, now, self._pose_ts, self._pose_t)
+            self._pose_ts, self._pose_t = ts, now
+            if reason is not None or start is not None:     # the force comes in softly too
+                self._soft, self._soft_until = True, now + SOFT_START_TAUS * self.p.reacquire_time_s
+                self._soft_quiet = None
+            if start is not None:
+                self.reacq.start(start, pd, now, ts)
+            pw = self._p_out = self.reacq.follow(pd, now, ts)
+            self.n["reacquired"] += self.reacq.active
             if self._rendering(now):            # force at transport speed: for this very pose, first
                 if self._stale_now(now):
-                    f = self.shaper.zero(now)
+                    f = self._zero_stale(now)
                 else:
-                    fw = self.model.render(now, pw)
-                    f = self.shaper.shape(self.map.force_to_device(fw), now)
+                    fw = self.model.render_xyz(now, pw)
+                    f = self._shape(fw, now, h)
                     self.n["rendered"] += 1
                 self._send_feedback((sec, nsec), f, now)
         self.pub_pose.publish(self._pose_enc.encode((sec, nsec), (*pw, *qw)))
         self.n["published"] += 1
+
+    def _shape(self, fw, now: float, dt: float | None = None):
+        """sat(k·Rᵀ·f_w), rate-limited; during a soft start at reacquire_force_rate_n_per_s, which
+        ends once the re-acquisition is over, its minimum time has passed and the output is on
+        target (so that the normal rate limit never takes over from a lagging output)."""
+        soft = self._soft
+        if soft and dt is None:
+            dt = MIN_TICK_S             # a feedback on probe/wrench counts as one device tick while soft
+        f = self.shaper.shape(self.map.force_to_device_xyz(fw), now, dt,
+                              self.p.reacquire_force_rate_n_per_s if soft else None)
+        if soft:
+            last = self._last_model_rx if self._last_model_rx is not None else self._last_wrench_rx
+            if self.shaper.lag > 0.0 or last is None or now - last > SOFT_START_FRESH_S:
+                self._soft_quiet = None     # off target, or the simulation is not answering: not quiet
+            elif self._soft_quiet is None:
+                self._soft_quiet = now
+            if now >= self._soft_until and not self.reacq.active and (
+                    (self._soft_quiet is not None and now - self._soft_quiet >= SOFT_START_QUIET_S)
+                    or now >= self._soft_until + SOFT_START_MAX_EXTRA_S):
+                self._soft = False      # on target for a while, or a contact whose own force keeps stepping
+        return f
+
+    def _zero_stale(self, now: float):
+        """Zero at once (stale input, clutch disengaged); the force that comes back after it
+        comes back softly, as after a re-acquisition (a simulation that stalled resumes with its
+        force where it was: from zero that was a 0.5 N step per tick at the normal rate limit)."""
+        self._soft, self._soft_until, self._soft_quiet = True, now + SOFT_START_TAUS * self.p.reacquire_time_s, None
+        return self.shaper.zero(now)
+
+    def _sim_probe(self):
+        """Where the simulation's probe is (the centre of its last local model), if known: a
+        restarted probe_node re-acquires from there; None before any local model."""
+        if self.n["models"] == 0:
+            return None
+        x0 = self.model.x0
+        return (float(x0[0]), float(x0[1]), float(x0[2]))
 
     def _rendering(self, now: float) -> bool:
         """Feedback comes from the local model: asked for, and a local model is arriving."""
@@ -258,13 +402,16 @@ class ProbeNode(Node):
     def _on_local_model(self, buf: bytes):
         now = time.monotonic()
         try:
-            labels, v = cdr.decode_float64_array(buf)
+            if buf.startswith(self._lm_prefix) and len(buf) == self._lm_len:   # sim_node's own layout
+                v = self._lm_struct.unpack_from(buf, self._lm_n)
+            else:
+                _labels, v = cdr.decode_float64_array(buf)
             if len(v) != len(LOCAL_MODEL_FIELDS):
                 raise ValueError(f"{len(v)} values; allowed: {len(LOCAL_MODEL_FIELDS)} "
                                  f"({','.join(LOCAL_MODEL_FIELDS)})")
         except ValueError as e:
             self.n["bad_model"] += 1
-            self.get_logger().error(f"/probe/local_model: {e}", throttle_duration_sec=1.0)
+            self.log.error("bad_local_model", f"probe/local_model: {e}")
             return
         self.n["models"] += 1
         with self._lock:
@@ -284,26 +431,29 @@ class ProbeNode(Node):
         try:
             sec, nsec, _fid, v = cdr.decode_stamped_vector(buf, 6)
         except ValueError as e:
-            self.get_logger().error(f"/probe/wrench: {e}", throttle_duration_sec=1.0)
+            self.log.error("bad_wrench", f"probe/wrench: {e}")
             return
         self.n["wrenches"] += 1
         with self._lock:
             self._last_wrench_rx = now
-            if not all(math.isfinite(c) for c in v[0:3]):
+            isf = math.isfinite
+            if not (isf(v[0]) and isf(v[1]) and isf(v[2])):
                 self.n["bad_wrench"] += 1
                 if self._rendering(now):            # the model renders a held zero until the next one
                     self.model.update(now, False, (0.0, 0.0, 0.0), 0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
-                f = self.shaper.zero(now)
+                f = self._zero_stale(now)
             elif self._rendering(now):
                 return                          # the local model renders it at the next pose
             elif self._stale_now(now):
-                f = self.shaper.zero(now)
+                f = self._zero_stale(now)
             else:
-                f = self.shaper.shape(self.map.force_to_device(v[0:3]), now)
+                f = self._shape(v[0:3], now)
             self._send_feedback((sec, nsec), f, now)
 
     def _send_feedback(self, stamp, f, now):
-        self.pub_fb.publish(self._fb_enc.encode(stamp, (f[0], f[1], f[2], 0.0, 0.0, 0.0)))
+        buf = self._fb_enc.encode(stamp, (f[0], f[1], f[2], 0.0, 0.0, 0.0))
+        self.pub_fb.publish(buf)
+        self.device.send(buf, f)                # the driver's command topic, if the profile has one
         self._last_feedback_tx = now
         self.n["feedback"] += 1
         mag = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
@@ -321,21 +471,38 @@ class ProbeNode(Node):
             stale = self._stale_now(now)
             if stale and not self._stale:
                 self.n["stale_events"] += 1
-                self.get_logger().warning("input stale or clutch disengaged: force feedback zero, probe holds",
-                                          throttle_duration_sec=1.0)
+                self.log.warning("stale", f"{self._stale_reason(now)}: force feedback zero, probe holds")
             self._stale = stale
-            # while stale, keep the device commanded to zero even if no wrench arrives
-            if stale and now - self._last_feedback_tx >= 1.0 / self.p.watchdog_rate_hz:
-                f = self.shaper.zero(now)
+            # while stale, keep the device commanded to zero even if no wrench arrives — once the
+            # simulation has been heard from: before that the loop is not closed and nothing is sent,
+            # so that an operator's first feedback means the simulation is there (issue 16)
+            if (stale and now - self._last_feedback_tx >= 1.0 / self.p.watchdog_rate_hz
+                    and (self._last_wrench_rx is not None or self._last_model_rx is not None)):
+                f = self._zero_stale(now)
                 t_ns = self.get_clock().now().nanoseconds
                 self._send_feedback(cdr.split_stamp(t_ns), f, now)
+
+    def _stale_reason(self, now: float) -> str:
+        """Which input is missing, by name: what a user checks first (``ros2 topic hz``)."""
+        t_out = self.p.stale_timeout_s
+        why = []
+        for what, topic, t in (("pose", self.device.topics.pose, self._last_pose_rx),
+                               ("wrench", "probe/wrench", self._last_wrench_rx)):
+            if t is None:
+                why.append(f"no {what} received yet on {self.device.resolved(topic)}")
+            elif now - t > t_out:
+                why.append(f"no {what} on {self.device.resolved(topic)} for {now - t:.2f} s "
+                           f"(stale_timeout_s {t_out:g})")
+        if not self.map.engaged:
+            why.append("clutch disengaged")
+        return "input stale: " + "; ".join(why) if why else "input stale"
 
     # ------------------------------------------------------------- clutch
     def _on_clutch(self, request, response):
         with self._lock:
             self.map.set_engaged(not request.data)
             if request.data:
-                self.shaper.zero(time.monotonic())
+                self._zero_stale(time.monotonic())    # and the force comes back softly on re-engaging
         response.success = True
         response.message = "clutch disengaged: probe holds" if request.data else "clutch engaged"
         self.get_logger().info(response.message)
@@ -347,7 +514,7 @@ class ProbeNode(Node):
             self._publish_diagnostics()
         except Exception as e:  # noqa: BLE001 - a report is lost, the node goes on
             if self.context.ok():
-                self.get_logger().error(f"/diagnostics: {type(e).__name__}: {e}", throttle_duration_sec=10.0)
+                self.log.error("diagnostics", f"/diagnostics: {type(e).__name__}: {e}")
 
     def _publish_diagnostics(self):
         rej = dict(self.guard.rejected)
@@ -363,7 +530,7 @@ class ProbeNode(Node):
             "poses_received": self.n["poses"], "poses_published": self.n["published"],
             "rejected_nonfinite": rej["nonfinite"], "rejected_jump": rej["jump"],
             "rejected_quaternion": rej["quaternion"], "rejected_frame": rej["frame"],
-            "reacquired_poses": self.guard.reacquired, "reacquiring": self.guard.reacquiring,
+            "reacquired_poses": self.n["reacquired"], "reacquisitions": self.reacq.started, "reacquiring": self.reacq.active or self.guard.reacquiring,
             "clamped_to_workspace": self.n["clamped"], "wrenches_received": self.n["wrenches"],
             "feedback_published": self.n["feedback"], "feedback_saturated": self.shaper.saturated,
             "feedback_rate_limited": self.shaper.rate_limited, "nonfinite_wrenches": self.n["bad_wrench"],
@@ -373,6 +540,7 @@ class ProbeNode(Node):
             "feedback_source": "local_model" if self._rendering(time.monotonic()) else "wrench",
             "local_models_received": self.n["models"], "bad_local_models": self.n["bad_model"],
             "rendered_feedback": self.n["rendered"],
+            **self.device.diagnostics(), **self.log.diagnostics(),
         }
         st.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
         arr = DiagnosticArray(status=[st])

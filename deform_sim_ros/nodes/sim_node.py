@@ -38,6 +38,18 @@ applied at the next physics step. Publishes
   hands them to a child process that does (``process``, node ``<name>_mesh``,
   deform_sim_ros.ros.mesh_process: a publish holds the lock for milliseconds on a large mesh).
   ``auto`` (the default) picks the process from 20 000 triangles.
+- ``deformable/scene`` (std_msgs/String, reliable, transient local, depth 1) once at start: the
+  scene file's YAML text, its SHA-256, the integrator settings and the node settings re-simulation
+  needs (deform_sim_ros/bag/session.py); a recorder started at any time receives it.
+- ``deformable/keyframe`` (std_msgs/Float64MultiArray, reliable, volatile) at the first tick, after
+  a reset, and every ``keyframe_period_s``: the whole simulation state after that tick (positions,
+  velocities, the proxy's state, the step count: core/keyframe.py) with step s and its stamp, so
+  that a recording started at any time re-simulates bit for bit from its first keyframe; it also
+  carries the time anchors (below) since the previous keyframe (a late or lossy recorder may not
+  have every deformable/time_anchor message). The
+  physics thread only copies the state (at the first tick from the period on where the core's
+  snapshot is due, within 16 steps: the keyframe then needs no second, "last good" state); a
+  thread of its own encodes and publishes it.
 - ``/diagnostics`` at ``diagnostics_rate_hz``: achieved physics rate, step time p50/p99, tick
   period p50/p99/max, energy, stability margin, divergences (level ERROR), mesh rate.
 - ``/clock`` (rosgraph_msgs/Clock, the simulated time t_s) every tick when ``publish_clock``.
@@ -59,14 +71,17 @@ diagnostics_rate_hz, spin_window_us, max_stamp_lag_ms and mesh_color_full_scale_
 start-up rules (a refused value keeps the old one); the others are read-only, each with its
 reason in its description.
 
-Safety: a step that diverges (the core raises SimulationDiverged after restoring its last good
-state) is logged, counted and reported as ERROR in /diagnostics, and its wrench is published as
-zero; the node keeps running from the restored state. No wrench with a NaN/Inf component leaves
+Safety: a step that diverges (the core raises SimulationDiverged after restoring its last verified
+state, or rest after repeated ones, with the proxy letting go of its press over its re-acquisition
+time: core/guard.py) is logged once as a warning, counted (``diverged_steps``, ``recoveries``) and
+reported as WARN in /diagnostics for a few seconds; the wrench published is the restored state's,
+which then ramps to zero, and the node keeps running. No wrench with a NaN/Inf component leaves
 the node (replaced by zero, counted) and |force| is clamped to ``max_wrench_n``.
 """
 from __future__ import annotations
 
 import math
+import queue
 import sys
 import threading
 import time
@@ -76,7 +91,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker
 
@@ -88,6 +103,7 @@ from ..ros.mesh_process import MeshProcess
 from ..ros.rate import RateLoop
 from ..ros.stats import Ring
 from ..ros.local_model import LOCAL_MODEL_FIELDS
+from ..ros.quiet_log import QuietLog
 
 MESH_PROCESS_MIN_TRIANGLES = 20000   # mesh_publisher 'auto': a child process from this many triangles
 
@@ -99,6 +115,9 @@ SPEC = [
             read_only="steps per tick and the stamps t0 + s·dt are fixed at start-up"),
     P.Param("mesh_rate_hz", 30.0, "rate of /deformable/mesh (0: off)", "Hz", low=0.0, high=240.0),
     P.Param("diagnostics_rate_hz", 1.0, "rate of /diagnostics", "Hz", low=0.01, high=50.0),
+    P.Param("max_memory_mb", 0.0, "refuse a scene whose body is estimated above this (core/footprint.py); "
+            "0: half of this machine's memory", "MB", low=0.0, high=1.0e9,
+            read_only="the body is built at start-up; restart sim_node for another limit"),
     P.Param("max_wrench_n", 50.0, "clamp of |force| on /probe/wrench", "N", low=0.0, high=1.0e6, low_open=True),
     P.Param("probe_radius_m", 0.0, "probe sphere radius (0: the scene's contact.probe_radius)", "m",
             low=0.0, high=1.0, read_only="a session is re-simulated with one probe radius (bag resim)"),
@@ -126,6 +145,9 @@ SPEC = [
     P.Param("column_prefetch", True, "reduced models: compute the residual columns around the probe in a "
             "thread of their own, ahead of its touch, so that the physics thread rarely solves one",
             read_only="the prefetch thread is set up at start-up"),
+    P.Param("keyframe_period_s", 1.0, "period of deformable/keyframe (the whole simulation state, from which a "
+            "recording started at any time re-simulates exactly)", "s", low=0.01, high=3600.0,
+            read_only="announced on deformable/scene at start-up"),
     P.Param("publish_local_model", True, "publish probe/local_model (the contact's local model, for "
             "probe_node to render the force at the device's rate) after every tick",
             read_only="subscribers are matched at start-up"),
@@ -149,7 +171,7 @@ def steps_per_tick(rate_hz: float, dt: float) -> int:
     return n
 
 
-def _load(scene_name: str):
+def _load(scene_name: str, max_memory_mb: float = 0.0):
     """The scene's Simulation; ParameterError naming ``scene`` if it does not load.
 
     The core is imported here, when the node loads its scene, not at module import: with numba
@@ -157,7 +179,7 @@ def _load(scene_name: str):
     from ..core import SceneError, Simulation, load_scene
 
     try:
-        sim = Simulation(load_scene(scene_name))
+        sim = Simulation(load_scene(scene_name), max_memory_mb=max_memory_mb or None)
     except SceneError as e:
         raise P.ParameterError("scene", scene_name, f"a valid scene ({e})") from None
     except FileNotFoundError as e:
@@ -169,8 +191,11 @@ class SimNode(Node):
     def __init__(self):
         super().__init__("sim_node")
         p = self.p = P.declare(self, SPEC)
+        self.log = QuietLog(self.get_logger())      # ≤ 1 line per cause per second; counts in /diagnostics
         self.executor_kind = p.executor
-        self.sim = _load(p.scene)
+        self.get_logger().info(f"starting: loading scene {p.scene!r} and its kernels (numba's cache; "
+                               f"compiled on a first start without 'deform-sim warm')")
+        self.sim = _load(p.scene, p.max_memory_mb)
         from ..core import SimulationDiverged  # loaded by _load
         self._diverged_error = SimulationDiverged
         if p.probe_radius_m > 0 and not self.sim.has_contact:
@@ -247,6 +272,15 @@ class SimNode(Node):
         self.pub_clock = self.create_publisher(Clock, "/clock", qos.CLOCK) if p.publish_clock else None
         self.pub_anchor = self.create_publisher(Float64MultiArray, "deformable/time_anchor", qos.APPLIED)
         self._anchor_enc = cdr.Float64ArrayEncoder(",".join(TIME_ANCHOR_FIELDS), len(TIME_ANCHOR_FIELDS))
+        self.pub_scene = self.create_publisher(String, "deformable/scene", qos.SCENE)
+        self.pub_keyframe = self.create_publisher(Float64MultiArray, "deformable/keyframe", qos.KEYFRAME)
+        self._kf_queue = queue.Queue(maxsize=4)         # (node fields, core keyframe) for the keyframe thread
+        self._kf_thread = None
+        self._kf_next_ns = 0                            # stamp from which the next keyframe is due, ns
+        self._kf_period_ns = round(p.keyframe_period_s * 1e9)
+        self._kf_event = 1                              # 1: first tick, 2: after a reset, 0: periodic
+        self.n_keyframes = 0
+        self._kf_anchors = []                           # (step, sec, nanosec, skipped) since the last keyframe
         self.pub_local = None
         if p.publish_local_model and self.sim.has_contact:
             self.pub_local = self.create_publisher(Float64MultiArray, "probe/local_model", qos.HAPTIC_PUB)
@@ -303,6 +337,9 @@ class SimNode(Node):
         if self._mesh is not None:
             self._mesh.start()
         self._diag.start()
+        self._publish_scene()
+        self._kf_thread = threading.Thread(target=self._keyframe_loop, name="keyframe", daemon=True)
+        self._kf_thread.start()
         if self._prefetch_on:
             from ..core.reduced import ColumnPrefetcher
             self._prefetcher = ColumnPrefetcher(self.sim)
@@ -322,10 +359,75 @@ class SimNode(Node):
         self._state_ready.set()
         for loop in loops:
             loop.join(2.0)
+        if self._kf_thread is not None:
+            try:
+                self._kf_queue.put_nowait(None)
+            except queue.Full:
+                pass
+            self._kf_thread.join(2.0)
         if self._mesh_proc is not None:
             self._mesh_proc.close()
         if self._prefetcher is not None:
             self._prefetcher.stop(2.0)
+
+    def _publish_scene(self):
+        """deformable/scene: the scene's YAML text and hash, integrator and node settings."""
+        from ..bag.session import scene_document
+        from ..core.scene import resolve_scene_path
+        try:
+            path = resolve_scene_path(self.p.scene)
+            text = path.read_text(encoding="utf-8")
+        except Exception as e:  # noqa: BLE001 - the scene loaded, so this does not happen
+            self.get_logger().error(f"deformable/scene: cannot read the scene file: {e}")
+            return
+        it = self.sim.scene.integrator
+        integrator = {"method": it.method, "dt": it.dt, "substeps": it.substeps, "on_unstable": it.on_unstable,
+                      "max_substeps": it.max_substeps, "energy_guard": it.energy_guard,
+                      "substeps_at_start": self.sim.substeps}
+        node = {"name": self.get_fully_qualified_name(), "physics_rate_hz": self.p.physics_rate_hz,
+                "steps_per_tick": self.n_sub, "probe_radius_m": self.p.probe_radius_m,
+                "world_frame": self.p.world_frame, "keyframe_period_s": self.p.keyframe_period_s,
+                "t0_ns": self.t0_ns}
+        from ..core.scene import CONFIG_DIR
+        shipped = path.resolve().parent == CONFIG_DIR.resolve() or path.parent.name == "config"
+        where = f"config/{path.name}" if shipped else str(path)     # no machine path for a shipped scene
+        msg = String(data=scene_document(self.p.scene, where, text, integrator, node))
+        self.pub_scene.publish(msg)
+
+    def _keyframe_tick(self):
+        """In the physics thread, after a tick's step: copy the state when a keyframe is due (the
+        first tick, after a reset, then from every keyframe_period_s of stamp time — ROS time,
+        honest time re-anchors included — on, at the first tick where the core's snapshot is due)."""
+        from ..core import keyframe
+        s = self.step_index
+        t_s = self.stamp_ns(s)
+        if self._kf_event == 0 and (t_s < self._kf_next_ns or not keyframe.due(self.sim)):
+            return
+        sec, nsec = cdr.split_stamp(t_s)
+        item = ((s, sec, nsec, self.stamp_skip, self.n_sub, self._kf_event), keyframe.take(self.sim),
+                {"anchors": np.array(self._kf_anchors, dtype=np.float64).ravel()})
+        self._kf_anchors = []
+        self._kf_event = 0
+        self._kf_next_ns = t_s + self._kf_period_ns     # stamp time: ROS time, also when the physics lags
+        try:
+            self._kf_queue.put_nowait(item)
+        except queue.Full:
+            self.get_logger().warning("deformable/keyframe: the keyframe thread is behind; keyframe dropped",
+                                      throttle_duration_sec=5.0)
+
+    def _keyframe_loop(self):
+        from ..bag.session import encode_keyframe
+        while True:
+            item = self._kf_queue.get()
+            if item is None or self._closing:
+                return
+            try:
+                self.pub_keyframe.publish(encode_keyframe(*item))
+                self.n_keyframes += 1
+            except Exception as e:  # noqa: BLE001 - the context going down at shutdown
+                if self.context.ok():
+                    self.get_logger().error(f"deformable/keyframe: {type(e).__name__}: {e}",
+                                            throttle_duration_sec=5.0)
 
     def _loop_error(self, e):
         if self.context.ok():               # not the context going down under a loop at SIGINT
@@ -341,6 +443,7 @@ class SimNode(Node):
 
     def _publish_anchor(self, s: int, skipped: int):
         sec, nsec = self.stamp_of(s)
+        self._kf_anchors.append((s, sec, nsec, skipped))     # the next keyframe carries them too
         self.pub_anchor.publish(self._anchor_enc.encode((float(s), float(sec), float(nsec), float(skipped))))
 
     def _keep_time(self, now_ns: int):
@@ -376,14 +479,13 @@ class SimNode(Node):
         try:
             _sec, _nsec, frame, v = cdr.decode_stamped_vector(buf, 7)
         except ValueError as e:
-            self.get_logger().error(f"/probe/pose: {e}", throttle_duration_sec=1.0)
+            self.log.error("bad_probe_pose", f"probe/pose: {e}")
             return
         c = (v[0], v[1], v[2])
         if not all(math.isfinite(x) for x in c) or frame not in ("", self.p.world_frame):
             self.n_bad_pose += 1
-            self.get_logger().warning(
-                f"/probe/pose ignored: centre {c} in frame {frame!r} (need finite, frame "
-                f"{self.p.world_frame!r})", throttle_duration_sec=1.0)
+            self.log.warning("rejected_probe_pose", f"probe/pose ignored: centre {c} in frame {frame!r} "
+                             f"(expected finite values in frame {self.p.world_frame!r} or '')")
             return
         with self._lock:
             self._latest = c
@@ -403,6 +505,7 @@ class SimNode(Node):
         sim = self.sim
         if self._reset_req.is_set():
             sim.reset()
+            self._kf_event = 2
             self._applied = None
             self._reset_req.clear()
             self._reset_done.set()
@@ -420,7 +523,7 @@ class SimNode(Node):
             sim.step(self.n_sub)
             fx, fy, fz = sim.probe_force
         except self._diverged_error as e:
-            fx = fy = fz = 0.0
+            fx, fy, fz = sim.probe_force          # the restored state's, fading out (core/guard.py)
             diverged = True
             self._diverged(e)
         self.step_time.append(time.perf_counter() - t)
@@ -439,6 +542,7 @@ class SimNode(Node):
             self._publish_local(stamp, force, diverged)
         if self.pub_clock is not None:
             self.pub_clock.publish(cdr.encode_clock(stamp))
+        self._keyframe_tick()
         if self._frame_req.is_set():
             self._frame_req.clear()
             self._frame_snap = sim.frame()     # a copy of x, or of a reduced model's z: µs
@@ -464,8 +568,9 @@ class SimNode(Node):
         self.n_diverged += 1
         self.last_divergence = str(e)
         self._t_diverged = time.monotonic()
-        self.get_logger().error(f"step {self.step_index + self.n_sub}: {e}; zero wrench published, "
-                                f"continuing from the restored state", throttle_duration_sec=1.0)
+        self.log.warning("diverged", f"step {self.step_index + self.n_sub}: {e}; recovered "
+                         f"({getattr(self.sim, 'last_recovery', '')}), the press fades out; "
+                         f"{self.n_diverged} so far")
 
     def _safe_force(self, fx, fy, fz):
         """Finite, |f| ≤ max_wrench_n; (fx, fy, fz, 0, 0, 0)."""
@@ -514,7 +619,7 @@ class SimNode(Node):
 
     def _start_mesh_process(self, full_scale_m: float) -> MeshProcess:
         return MeshProcess(self.sim.faces, self.sim.rest_positions, self.p.world_frame, self._mesh_topic,
-                           f"{self.get_name()}_mesh", self.get_namespace(), full_scale_m)
+                           f"{self.get_name()}_mesh", self.get_namespace(), full_scale_m, environ=_CHILD_ENV)
 
     def _restart_mesh_process(self, dead: MeshProcess):
         """The mesh process died (killed, out of memory): start another, in this (mesh) thread —
@@ -522,11 +627,11 @@ class SimNode(Node):
         code = dead._proc.exitcode
         dead.close(0.1)
         self._mesh_restarts += 1
-        self.get_logger().error(f"the mesh process exited (code {code}); starting another "
-                                f"(restart {self._mesh_restarts})")
+        self.log.error("mesh_process_exited", f"the mesh process exited (code {code}); starting another "
+                       f"(restart {self._mesh_restarts})")
         new = self._start_mesh_process(self._mesh_encoder.full_scale_m)
         if not new.wait_ready():
-            self.get_logger().error(f"the new mesh process did not start ({new.error or 'no answer'})")
+            self.log.error("mesh_process_start", f"the new mesh process did not start ({new.error or 'no answer'})")
         new.dropped += dead.dropped
         self._mesh_proc = new
 
@@ -536,7 +641,7 @@ class SimNode(Node):
             self._publish_diagnostics()
         except Exception as e:  # noqa: BLE001 - a report is lost, the node goes on
             if self.context.ok():
-                self.get_logger().error(f"/diagnostics: {type(e).__name__}: {e}", throttle_duration_sec=10.0)
+                self.log.error("diagnostics", f"/diagnostics: {type(e).__name__}: {e}")
 
     def _publish_diagnostics(self):
         self._state_ready.clear()
@@ -565,9 +670,12 @@ class SimNode(Node):
         st_ms = self.step_time.percentile([50, 99]) * 1e3
         target = self.p.physics_rate_hz
         st = DiagnosticStatus(name="sim_node: physics", hardware_id=self.p.scene)
-        if now - self._t_diverged < DIVERGED_ERROR_HOLD_S:
-            st.level = DiagnosticStatus.ERROR
-            st.message = f"simulation diverged ({self.n_diverged} steps so far): {self.last_divergence}"
+        if lp.error is not None:
+            st.level, st.message = DiagnosticStatus.ERROR, f"physics loop stopped: {lp.error}"
+        elif now - self._t_diverged < DIVERGED_ERROR_HOLD_S:
+            st.level = DiagnosticStatus.WARN
+            st.message = (f"simulation diverged and recovered ({self.n_diverged} so far): "
+                          f"{getattr(self.sim, 'last_recovery', '') or self.last_divergence}")
         elif lp.error is not None:
             st.level, st.message = DiagnosticStatus.ERROR, f"physics loop stopped: {lp.error}"
         elif self.margin <= 0.0:
@@ -595,8 +703,10 @@ class SimNode(Node):
             "probe_force_n": f"{math.sqrt(sum(c * c for c in self.last_force)):.6f}",
             "peak_force_n": f"{self.peak_force:.6f}",
             "diverged_steps": self.n_diverged, "last_divergence": self.last_divergence,
+            "recoveries": getattr(self.sim, "recoveries", 0),
             "nonfinite_wrenches": self.n_nonfinite, "clamped_wrenches": self.n_clamped,
             "rejected_probe_poses": self.n_bad_pose, "applied_poses": self.n_applied,
+            "keyframes": self.n_keyframes,
             "mesh_rate_hz": f"{mesh_rate:.2f}", "mesh_messages": n_mesh,
             "mesh_encode_p50_ms": f"{self.mesh_encode.percentile(50) * 1e3:.3f}",
             "mesh_publish_p50_ms": f"{self.mesh_publish.percentile(50) * 1e3:.3f}",
@@ -605,6 +715,7 @@ class SimNode(Node):
             "mesh_frames_dropped": 0 if self._mesh_proc is None else self._mesh_proc.dropped,
             "mesh_process_restarts": 0 if self._mesh_proc is None else self._mesh_restarts,
             "triangles": len(self.sim.faces), "realtime": lp.realtime,
+            **self.log.diagnostics(),
         }
         sim = self.sim
         if hasattr(sim, "residual_columns"):            # a reduced model: where its residual columns came from
@@ -625,7 +736,21 @@ class SimNode(Node):
         self.pub_diag.publish(arr)
 
 
+_CHILD_ENV: dict = {}      # environment the mesh process gets back (main(): its DDS transports)
+
+
 def main():
+    """sim_node on Fast DDS's UDP transport only (unless FASTDDS_BUILTIN_TRANSPORTS is set), as
+    probe_node: a process killed or stopped inside a publish into a shared-memory port keeps that
+    port's mutex, and every other publisher into it waits — sim_node's physics thread, which holds
+    the GIL through ``publish()``, for as long (seen with its own mesh process: SIGSTOPped, no
+    wrench left sim_node until SIGCONT; SIGKILLed mid-publish, one publish per second, Fast DDS's
+    port health check, for a minute). A loopback UDP send never waits for its receiver. The mesh
+    process keeps the default transports (shared memory for a large Marker): a stopped one can
+    then hold only other shared-memory publishers, never the physics."""
+    from .probe_node import avoid_shared_memory_stalls
+    if avoid_shared_memory_stalls():
+        _CHILD_ENV["FASTDDS_BUILTIN_TRANSPORTS"] = None
     main_exit(SimNode)
 
 

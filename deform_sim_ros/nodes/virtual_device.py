@@ -9,8 +9,16 @@ hand modelled as a spring-damper that tracks a scripted target (the motions of o
 handle's position on ``operator/pose`` (PoseStamped, frame ``frame_id``, stamped with the node's
 clock) and moves under the latest ``operator/force_feedback`` (WrenchStamped, in ``frame_id``
 or with an empty frame id; other frames are ignored, warned once per frame id). Feedback older
-than ``feedback_timeout_s`` — or none yet — counts as zero. Topic names are relative (a
+than ``feedback_timeout_s`` — or none yet — counts as zero. With ``passivity`` the feedback
+goes through the ``controller`` (ros/passivity.py: ``tdpa_er`` by default, ``tdpa``) before the
+motors; its observer runs either way. Topic names are relative (a
 namespace moves them). After ``duration_s`` (0 = forever) the node exits 0, as on SIGINT.
+
+It moves only once the loop is closed (deform_sim_ros.ros.loop_gate): operator/pose matched,
+operator/force_feedback matched and a first feedback received (probe_node sends none before
+sim_node's first wrench), logging one line while it waits; after ``start_timeout_s`` without it
+the node stops with exit code 3 naming what was missing. Every published coordinate is a
+normal float: finite (a non-finite state stops the loop) and never subnormal (flushed to 0).
 """
 from __future__ import annotations
 
@@ -29,14 +37,17 @@ from ..core.haptic_device import DeviceParams, HandDevice
 from ..ros import cdr, qos
 from ..ros import params as P
 from ..ros.executor import EXECUTORS, main_exit
-from ..ros.passivity import PassivityController
+from ..ros.loop_gate import LoopGate
+from ..ros.passivity import CONTROLLERS, make_controller
 from ..ros.rate import RateLoop
+from ..ros.quiet_log import QuietLog
 from .operator_demo import SPEC as _DEMO_SPEC
 from .operator_demo import _motion_from
 
 RO = "the device model and its loop are built at start-up"
+TINY = np.finfo(np.float64).tiny      # smallest normal float (2.2e-308): below it, a coordinate is 0
 _MOTION_PARAMS = ("scene", "motion", "depth", "clearance", "period", "stroke_angle", "flag_point", "settle_s",
-                  "aim_at_particle", "device_scale", "device_offset")
+                  "aim_at_particle", "device_scale", "device_offset", "start_timeout_s")
 
 SPEC = [r for r in _DEMO_SPEC if r.name in _MOTION_PARAMS] + [
     P.Param("rate_hz", 1000.0, "device loop rate: integration step and rate of operator/pose", "Hz",
@@ -52,8 +63,11 @@ SPEC = [r for r in _DEMO_SPEC if r.name in _MOTION_PARAMS] + [
     P.Param("hand_damping_n_s_per_m", 4.0, "damping b_h of the hand's grip", "N·s/m", low=0.0, high=1.0e3, read_only=RO),
     P.Param("feedback_timeout_s", 0.1, "feedback older than this (or none yet) counts as zero", "s",
             low=0.0, high=10.0, low_open=True, read_only=RO),
-    P.Param("passivity", False, "time-domain passivity controller on the feedback (Hannaford & Ryu 2002; "
-            "deform_sim_ros.ros.passivity): damps what a delayed loop would otherwise inject", read_only=RO),
+    P.Param("passivity", False, "passivity controller on the feedback (deform_sim_ros.ros.passivity): damps "
+            "what a delayed loop would otherwise inject; which one: controller", read_only=RO),
+    P.Param("controller", "tdpa_er", "with passivity on: tdpa (Hannaford & Ryu 2002) or tdpa_er (energy split by "
+            "direction, reference-energy following: continuous damping, no chatter); off: observer only",
+            choices=CONTROLLERS[1:], read_only=RO),
     P.Param("passivity_alpha_max", 0.0, "largest damping the controller renders (0: mass_kg · rate_hz, the "
             "stable limit of the device step)", "N·s/m", low=0.0, high=1.0e5, read_only=RO),
     P.Param("frame_id", "device", "frame_id of operator/pose, and expected on operator/force_feedback", read_only=RO),
@@ -77,6 +91,7 @@ class VirtualDevice(Node):
     def __init__(self):
         super().__init__("virtual_device")
         p = self.p = P.declare(self, SPEC)
+        self.log = QuietLog(self.get_logger())      # ≤ 1 line per cause per second
         self.executor_kind = p.executor
         try:
             self.motion = _motion_from(p)
@@ -86,8 +101,8 @@ class VirtualDevice(Node):
         x0 = self.motion.device(0.0)
         self.device = HandDevice(DeviceParams(p.mass_kg, p.viscous_n_s_per_m, p.coulomb_n, p.max_force_n,
                                               p.hand_stiffness_n_per_m, p.hand_damping_n_s_per_m), x=x0)
-        alpha_max = p.passivity_alpha_max or p.mass_kg * p.rate_hz
-        self.passivity = PassivityController(self.h, alpha_max=alpha_max, enabled=p.passivity)
+        self.passivity = make_controller(p.controller if p.passivity else "none", self.h, mass_kg=p.mass_kg,
+                                         alpha_max=p.passivity_alpha_max)
         self._lock = threading.Lock()
         self._fb = (0.0, 0.0, 0.0)
         self._fb_rx: float | None = None
@@ -97,6 +112,8 @@ class VirtualDevice(Node):
         self.pub = self.create_publisher(PoseStamped, "operator/pose", qos.HAPTIC_PUB)
         self.create_subscription(WrenchStamped, "operator/force_feedback", self._on_feedback, qos.HAPTIC_SUB,
                                  raw=True)
+        self._gate = LoopGate(self, self.pub, "operator/force_feedback", p.start_timeout_s, self._go,
+                              lambda: self._fb_rx is not None)
         self._n_total = int(round(p.duration_s * p.rate_hz)) if p.duration_s > 0 else None
         self._loop = RateLoop(p.rate_hz, self._tick, "virtual_device", on_error=self._loop_error)
         self._t0 = None
@@ -107,6 +124,9 @@ class VirtualDevice(Node):
         self._trace_written = False
 
     def start(self):
+        self._gate.start()              # the device moves once the loop is closed (ros/loop_gate.py)
+
+    def _go(self):
         self._t0 = time.perf_counter()
         self._loop.start()
         d = self.device.params
@@ -114,7 +134,8 @@ class VirtualDevice(Node):
             f"ready: motion {self.motion.kind} at {self.p.rate_hz:g} Hz, hand k_h {d.hand_stiffness_n_per_m} N/m "
             f"b_h {d.hand_damping_n_s_per_m} N·s/m, device m {d.mass_kg} kg b {d.viscous_n_s_per_m} N·s/m "
             f"F_c {d.coulomb_n} N, limit {d.max_force_n} N, duration {self.p.duration_s or 'forever'} s, "
-            f"passivity {'on' if self.p.passivity else 'off (observer only)'}")
+            f"passivity {self.p.controller if self.p.passivity else 'off (observer only)'}, loop closed after "
+            f"{self._gate.waited_s:.2f} s")
 
     def close(self):
         self._loop.stop()
@@ -130,7 +151,8 @@ class VirtualDevice(Node):
         path = self.p.trace_file
         try:
             n = self._n_trace
-            np.savez(path, columns=np.array(TRACE_COLUMNS), trace=self._trace[:n], passivity=self.p.passivity)
+            np.savez(path, columns=np.array(TRACE_COLUMNS), trace=self._trace[:n], passivity=self.p.passivity,
+                     controller=self.p.controller if self.p.passivity else "none")
             self.get_logger().info(f"trace: {n} ticks written to {path}")
         except OSError as e:
             self.get_logger().error(f"trace_file {path!r}: {e}")
@@ -144,7 +166,7 @@ class VirtualDevice(Node):
         try:
             _sec, _nsec, fid, v = cdr.decode_stamped_vector(buf, 6)
         except ValueError as e:
-            self.get_logger().error(f"operator/force_feedback: {e}", throttle_duration_sec=1.0)
+            self.log.error("bad_feedback", f"operator/force_feedback: {e}")
             return
         if fid not in ("", self.p.frame_id):
             self.n["wrong_frame"] += 1
@@ -192,8 +214,10 @@ class VirtualDevice(Node):
             self._n_trace += 1
         if not np.all(np.isfinite(x)):           # cannot happen with finite inputs (core docstring)
             raise FloatingPointError(f"device state not finite: {x}")
+        x[np.abs(x) < TINY] = 0.0                # a subnormal (4.4e-323 seen) never leaves: flushed in the state
+        self.device.v[np.abs(self.device.v) < TINY] = 0.0
         stamp = cdr.split_stamp(self.get_clock().now().nanoseconds)
-        self.pub.publish(self._enc.encode(stamp, (x[0], x[1], x[2], 0.0, 0.0, 0.0, 1.0)))
+        self.pub.publish(self._enc.encode(stamp, (float(x[0]), float(x[1]), float(x[2]), 0.0, 0.0, 0.0, 1.0)))
 
 
 def main():

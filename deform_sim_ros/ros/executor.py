@@ -61,7 +61,8 @@ def spin(executor, context=None) -> None:
 def run_node(factory: Callable[[], object], args=None, bad_input: tuple[type, ...] = ()) -> int:
     """Init rclpy, build the node with ``factory()``, spin it, shut down; the exit code.
 
-    ``factory`` returns a node with optional ``executor_kind`` (str) and ``close()``. Errors of
+    ``factory`` returns a node with optional ``executor_kind`` (str), ``close()`` and
+    ``exit_code`` (set by a node that ends its own spin on an error, e.g. a loop that did not close). Errors of
     the types in ``bad_input`` (besides ParameterError) are configuration errors: one log line,
     exit code 2. Any other exception propagates (traceback, exit code 1).
     """
@@ -72,7 +73,8 @@ def run_node(factory: Callable[[], object], args=None, bad_input: tuple[type, ..
     node = executor = None
     code = 0
     try:
-        node = factory()
+        with shutdown.starting(_snake(getattr(factory, "__name__", "node"))):
+            node = factory()
         if shutdown.requested():            # a signal while it was being built: straight out, said so
             print(f"[INFO] {node.get_name()}: {shutdown.describe()} while starting; stopped before ready",
                   file=sys.stderr, flush=True)
@@ -82,6 +84,7 @@ def run_node(factory: Callable[[], object], args=None, bad_input: tuple[type, ..
             if hasattr(node, "start"):
                 node.start()
             spin(executor)
+            code = getattr(node, "exit_code", 0) or code    # a node that stopped itself on an error
     except (ParameterError,) + tuple(bad_input) as e:
         _log_error(node, e)
         code = EXIT_BAD_PARAMETER
@@ -104,6 +107,13 @@ def run_node(factory: Callable[[], object], args=None, bad_input: tuple[type, ..
                 pass
         rclpy.try_shutdown()
     return code
+
+
+def _snake(name: str) -> str:
+    """'SimNode' → 'sim_node' (the executable's name, for a log line before the node exists)."""
+    import re
+
+    return re.sub(r"(?<!^)(?=[A-Z])", "_", name).lower()
 
 
 def _log_error(node, e: BaseException) -> None:

@@ -68,72 +68,251 @@ class LocalContactModel:
         self.v_max = float(v_max)
         self.t = -math.inf
         self.active = False
-        self.f0 = np.zeros(3)
-        self.x0 = np.zeros(3)
-        self.n = np.zeros(3)
         self.depth = 0.0
         self.stiffness = 0.0        # K, N/m^p: kept across updates out of contact
         self.updates = 0
+        self._f0 = self._x0 = self._n = (0.0, 0.0, 0.0)     # F₀, x₀, n as plain floats
+
+    f0 = property(lambda self: np.array(self._f0), doc="F₀ (3,) N, world")
+    x0 = property(lambda self: np.array(self._x0), doc="x₀ (3,) m, world: the tool centre the update is for")
+    n = property(lambda self: np.array(self._n), doc="the contact normal (3,), zero without a plane")
 
     def update(self, t: float, active: bool, normal, depth: float, force, device,
                v_max: float | None = None) -> None:
         """The simulation's result at time ``t`` (s): contact flag, normal (3,), signed depth δ₀
         (m), force (3,) N, for the tool centre ``device`` (3,) m; ``v_max`` the proxy's speed
-        limit (m/s) if it changed. Plain floats: it runs at every physics tick (~3 µs)."""
+        limit (m/s) if it changed. Plain floats: it runs at every physics tick (~2 µs)."""
         fx, fy, fz = float(force[0]), float(force[1]), float(force[2])
         x0 = (float(device[0]), float(device[1]), float(device[2]))
         nx, ny, nz = float(normal[0]), float(normal[1]), float(normal[2])
         depth, t = float(depth), float(t)
-        if not all(math.isfinite(c) for c in (fx, fy, fz, *x0, nx, ny, nz, depth, t)):
+        if not math.isfinite(fx + fy + fz + x0[0] + x0[1] + x0[2] + nx + ny + nz + depth + t) and not all(
+                math.isfinite(c) for c in (fx, fy, fz, *x0, nx, ny, nz, depth, t)):
             self.t = t if math.isfinite(t) else -math.inf
-            self.active, self.f0, self.n = False, np.zeros(3), np.zeros(3)
+            self.active = False
+            self._f0 = self._n = (0.0, 0.0, 0.0)
             return                                      # renders zero (f0 = 0, no plane)
         self.t = t
         self.active = bool(active)
-        self.f0 = np.array((fx, fy, fz))
-        self.x0 = np.array(x0)
-        nn = math.sqrt(nx * nx + ny * ny + nz * nz)
-        self.n = np.array((nx / nn, ny / nn, nz / nn)) if nn > 0 else np.zeros(3)
         self.depth = min(depth, self.depth_max)
-        if self.active and self.depth == 0.0:
-            self.n = np.zeros(3)                        # in contact without a depth (a cloth): hold F₀
+        nn = math.sqrt(nx * nx + ny * ny + nz * nz)
+        if nn > 0 and not (self.active and self.depth == 0.0):
+            nx, ny, nz = nx / nn, ny / nn, nz / nn
+        else:                                           # no plane; in contact without a depth (a cloth): hold F₀
+            nx = ny = nz = 0.0
         if v_max is not None and v_max > 0:
             self.v_max = float(v_max)
-        n = self.n
-        fn = fx * n[0] + fy * n[1] + fz * n[2]
+        self._f0, self._x0, self._n = (fx, fy, fz), x0, (nx, ny, nz)
+        fn = fx * nx + fy * ny + fz * nz
         if self.active and self.depth >= self.depth_floor and fn > 0:
             self.stiffness = float(fn / self.depth ** self.exponent)
         self.updates += 1
 
     def render(self, t: float, x) -> np.ndarray:
-        """The force (3,) N for a tool centre ``x`` (m) at time ``t`` (s). Plain floats: it runs
-        at every device pose (~3 µs)."""
+        """The force (3,) N for a tool centre ``x`` (m) at time ``t`` (s)."""
+        return np.array(self.render_xyz(t, x))
+
+    def render_xyz(self, t: float, x) -> tuple[float, float, float]:
+        """:meth:`render` as a tuple of plain floats: it runs at every device pose (~2 µs)."""
         age = t - self.t
-        f0 = self.f0
-        if age > self.stale_s or not (math.isfinite(f0[0]) and math.isfinite(f0[1]) and math.isfinite(f0[2])):
-            return np.zeros(3)
-        nx, ny, nz = float(self.n[0]), float(self.n[1]), float(self.n[2])
+        f0x, f0y, f0z = self._f0
+        if age > self.stale_s or not math.isfinite(f0x + f0y + f0z):
+            return (0.0, 0.0, 0.0)
+        nx, ny, nz = self._n
         if nx * nx + ny * ny + nz * nz == 0.0:          # no plane: zero-order hold
-            return self._limit(float(f0[0]), float(f0[1]), float(f0[2]))
-        x0 = self.x0
+            return self._limit(f0x, f0y, f0z)
+        x0 = self._x0
         dd = (x0[0] - x[0]) * nx + (x0[1] - x[1]) * ny + (x0[2] - x[2]) * nz
         dd = min(dd, self.v_max * (max(age, 0.0) + LEAD_S))
         d = min(self.depth + dd, self.depth_max)
         if d <= 0.0:
-            return np.zeros(3)
+            return (0.0, 0.0, 0.0)
         p = self.exponent
         dfn = self.stiffness * (d ** p - max(self.depth, 0.0) ** p)
         bound = self.k_max * abs(d - self.depth)
         dfn = min(max(dfn, -bound), bound)
-        fx, fy, fz = float(f0[0]) + dfn * nx, float(f0[1]) + dfn * ny, float(f0[2]) + dfn * nz
+        fx, fy, fz = f0x + dfn * nx, f0y + dfn * ny, f0z + dfn * nz
         fn = fx * nx + fy * ny + fz * nz
         if fn < 0.0:
             fx, fy, fz = fx - fn * nx, fy - fn * ny, fz - fn * nz
         return self._limit(fx, fy, fz)
 
-    def _limit(self, fx: float, fy: float, fz: float) -> np.ndarray:
+    def _limit(self, fx: float, fy: float, fz: float) -> tuple[float, float, float]:
         mag = math.sqrt(fx * fx + fy * fy + fz * fz)
         if mag > self.f_max:
             s = self.f_max / mag
             fx, fy, fz = fx * s, fy * s, fz * s
-        return np.array((fx, fy, fz))
+        return (fx, fy, fz)
+
+
+class MediatedContactModel:
+    """The operator side's own model of the contact, for model-mediated teleoperation (Mitra &
+    Niemeyer 2008, "Model-mediated telemanipulation", IJRR 27(2)): the device renders this model
+    at its own rate, with no delay in the force loop, and the simulation's results, however late,
+    only *update* the model.
+
+    The model is the body's rest surface near the contact as a sphere of tool centres (centre C,
+    radius ρ: a plane when ρ = ∞) and a power-law force along its normal,
+
+        δ(x) = ρ − |x − C|,     n(x) = (x − C)/|x − C|,     F(x) = K δ(x)^p n(x)  (δ > 0), 0 otherwise
+
+    (p = 1.5 by default: a sphere pressed into an elastic body is Hertz's contact, F ∝ δ^{3/2},
+    and sphere_fem's quasi-static curve follows it: K = F/δ^{1.5} is 6.2, 6.1, 6.1 kN/m^1.5 at 1,
+    3, 5 mm, where F/δ grows from 195 to 430 N/m — a linear model fitted at one depth would be
+    wrong at the next), identified from each update (tool centre x₀, normal n₀, signed depth δ₀,
+    force F₀: the ``probe/local_model`` fields of :class:`LocalContactModel`): the point
+    q = x₀ + δ₀ n₀ lies on the surface of tool centres at rest, so C = q − ρ n₀; ρ is estimated
+    from successive updates on that surface, ρ ≈ |q₂ − q₁| / |n₂ − n₁| (exact on a sphere; taken
+    when the normal turned by more than 50 mrad over more than 3 mm, the median of the last 9,
+    bounded to [``rho_min``, ``rho_max``]; a plane until then); K = F₀·n₀/δ₀^p from updates at
+    least ``depth_floor`` deep (before the first, ``prior_stiffness``: the first touch of an
+    unknown body is felt at once with a guessed stiffness, corrected as the contact's updates
+    arrive, instead of a round trip later in one step). A first surface that arrives with the
+    device already inside it starts through the device and drifts to where it belongs, as below.
+
+    **Passive updates.** An update moves the parameters (q, n, 1/ρ, K) towards the new ones by the
+    fraction w = 1 − exp(−Δt/τ) (Δt since the previous update, ``tau`` s), and by less if that
+    would change the force rendered at the device's last position by more than ``df_max`` N: a
+    late correction of the model is felt as a drift of at most ``df_max`` per update (50 N/s at
+    1 kHz), never as a step; the force that the device's own motion changes is rendered at once
+    (it is the model's). What energy the drift can still inject is bounded by the device's
+    controller (ros/passivity.py). An update older than ``stale_s`` (none arriving) renders
+    zero; a non-finite update is ignored.
+    """
+
+    def __init__(self, exponent: float = 1.5, tau: float = 0.03, stale_s: float = 0.5,
+                 f_max: float = 50.0, depth_floor: float = 2e-4, rho_min: float = 0.01, rho_max: float = 10.0,
+                 prior_stiffness: float = 6000.0, df_max: float = 0.05):
+        for name, v in (("exponent", exponent), ("tau", tau), ("stale_s", stale_s), ("f_max", f_max),
+                        ("prior_stiffness", prior_stiffness), ("df_max", df_max),
+                        ("depth_floor", depth_floor), ("rho_min", rho_min), ("rho_max", rho_max)):
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name}: got {v!r}; allowed: a finite number > 0")
+        self.exponent, self.tau, self.stale_s, self.f_max = float(exponent), float(tau), float(stale_s), float(f_max)
+        self.depth_floor, self.rho_min, self.rho_max = float(depth_floor), float(rho_min), float(rho_max)
+        self.df_max = float(df_max)
+        self.t = -math.inf
+        self.updates = 0
+        self.has_plane = False
+        # (q: a point of the surface of tool centres (m), n: its normal, κ = 1/ρ its curvature
+        # (1/m, 0: a plane), K (N/m^p): the prior until the first contact update)
+        self._p = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, float(prior_stiffness))
+        self._rho_est = math.inf
+        self._rhos: list[float] = []
+        self._last_qn = None
+        self._t_upd = None
+        self._x_last = None               # the device's last rendered position
+        self.x0 = (0.0, 0.0, 0.0)
+
+    def update(self, t: float, active: bool, normal, depth: float, force, device, v_max=None) -> None:
+        """An update (same arguments as :meth:`LocalContactModel.update`; ``v_max`` unused).
+        Plain floats: it runs at every physics tick."""
+        nx, ny, nz = float(normal[0]), float(normal[1]), float(normal[2])
+        fx, fy, fz = float(force[0]), float(force[1]), float(force[2])
+        px, py, pz = float(device[0]), float(device[1]), float(device[2])
+        depth, t = float(depth), float(t)
+        if not all(math.isfinite(c) for c in (nx, ny, nz, fx, fy, fz, px, py, pz, depth, t)):
+            return
+        self.x0 = (px, py, pz)          # the simulation's tool centre of this update (a restarted probe_node re-acquires from it)
+        nn = math.sqrt(nx * nx + ny * ny + nz * nz)
+        if nn == 0.0 or (depth == 0.0 and active):     # no plane (far, or a cloth): keep the model
+            self.t = t
+            return
+        n = (nx / nn, ny / nn, nz / nn)
+        q = (px + depth * n[0], py + depth * n[1], pz + depth * n[2])
+        if self._last_qn is not None:
+            q1, n1 = self._last_qn
+            dn = math.dist(n, n1)
+            dq = math.dist(q, q1)
+            if dn > 5e-2 and dq > 3e-3:
+                self._rhos = (self._rhos + [min(max(dq / dn, self.rho_min), self.rho_max)])[-9:]
+                self._rho_est = sorted(self._rhos)[len(self._rhos) // 2]
+                self._last_qn = (q, n)
+        else:
+            self._last_qn = (q, n)
+        fn = fx * n[0] + fy * n[1] + fz * n[2]
+        k_new = fn / depth ** self.exponent if (active and depth >= self.depth_floor and fn > 0) else None
+        if not self.has_plane:
+            self._p = (q, n, 0.0 if not math.isfinite(self._rho_est) else 1.0 / self._rho_est,
+                       self._p[3] if k_new is None else k_new)
+            self.has_plane = True
+            if self._x_last is not None:               # the device is already inside: the surface
+                d0, _ = self._depth_normal(self._p, self._x_last)    # starts through it and drifts to q
+                if d0 > 0:
+                    self._p = ((q[0] - d0 * n[0], q[1] - d0 * n[1], q[2] - d0 * n[2]),) + self._p[1:]
+        else:
+            w = 1.0 - math.exp(-max(t - self._t_upd, 0.0) / self.tau)
+            old = self._p
+            kap = 0.0 if not math.isfinite(self._rho_est) else 1.0 / self._rho_est
+            new = self._blend(old, q, n, kap, k_new, w)
+            if self._x_last is not None:
+                f0 = self._force(old, self._x_last)
+                f1 = self._force(new, self._x_last)
+                df = math.dist(f0, f1)
+                if df > self.df_max:
+                    new = self._blend(old, q, n, kap, k_new, w * self.df_max / df)
+            self._p = new
+        self._t_upd = t
+        self.t = t
+        self.updates += 1
+
+    @staticmethod
+    def _blend(old, q, n, kap, k, w):
+        """Parameters (q, n, κ = 1/ρ, K) moved by the fraction w towards (q, n, κ, K); κ stays
+        where it is until an estimate exists (κ 0 then means: no estimate, a plane)."""
+        q0, n0, kap0, k0 = old
+        q1 = (q0[0] + w * (q[0] - q0[0]), q0[1] + w * (q[1] - q0[1]), q0[2] + w * (q[2] - q0[2]))
+        mx, my, mz = n0[0] + w * (n[0] - n0[0]), n0[1] + w * (n[1] - n0[1]), n0[2] + w * (n[2] - n0[2])
+        mn = math.sqrt(mx * mx + my * my + mz * mz)
+        kap1 = kap0 + w * (kap - kap0) if kap > 0 else kap0
+        return q1, (mx / mn, my / mn, mz / mn), kap1, (k0 if k is None else k0 + w * (k - k0))
+
+    def _force(self, params, x) -> tuple[float, float, float]:
+        d, n = self._depth_normal(params, x)
+        if d <= 0.0:
+            return (0.0, 0.0, 0.0)
+        f = min(params[3] * d ** self.exponent, self.f_max)
+        return (f * n[0], f * n[1], f * n[2])
+
+    @staticmethod
+    def _depth_normal(params, x):
+        q, n, kap = params[0], params[1], params[2]
+        x0, x1, x2 = float(x[0]), float(x[1]), float(x[2])
+        if kap > 0.0:
+            rho = 1.0 / kap
+            dx, dy, dz = x0 - (q[0] - rho * n[0]), x1 - (q[1] - rho * n[1]), x2 - (q[2] - rho * n[2])
+            r = math.sqrt(dx * dx + dy * dy + dz * dz)
+            return rho - r, ((dx / r, dy / r, dz / r) if r > 0 else n)
+        return (q[0] - x0) * n[0] + (q[1] - x1) * n[1] + (q[2] - x2) * n[2], n
+
+    @property
+    def q(self) -> np.ndarray:
+        return np.array(self._p[0])
+
+    @property
+    def n(self) -> np.ndarray:
+        return np.array(self._p[1])
+
+    @property
+    def rho(self) -> float:
+        return 1.0 / self._p[2] if self._p[2] > 0 else math.inf
+
+    @property
+    def stiffness(self) -> float:
+        return self._p[3]
+
+    def depth_normal(self, x) -> tuple[float, np.ndarray]:
+        """δ(x) (m, > 0 inside) and n(x) of the model's surface."""
+        d, n = self._depth_normal(self._p, x)
+        return d, np.array(n)
+
+    def render(self, t: float, x) -> np.ndarray:
+        """The force (3,) N of the model at the tool centre ``x`` (m) at time ``t`` (s)."""
+        return np.array(self.render_xyz(t, x))
+
+    def render_xyz(self, t: float, x) -> tuple[float, float, float]:
+        """:meth:`render` as a tuple of plain floats: it runs at every device pose."""
+        self._x_last = (float(x[0]), float(x[1]), float(x[2]))
+        if t - self.t > self.stale_s or not self.has_plane or self._p[3] <= 0.0:
+            return (0.0, 0.0, 0.0)
+        return self._force(self._p, self._x_last)
