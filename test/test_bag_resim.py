@@ -77,10 +77,16 @@ def test_committed_bags_are_small_sphere_press_sessions(bag):
 
 @COMMITTED
 def test_resim_of_the_committed_bags_reproduces_their_wrench(bag):
-    n = BagMetadata.read(bag).topic("/probe/wrench").message_count
+    """Every wrench from the bag's first usable keyframe on is compared, none missing (a recorder
+    that matched sim_node's topics after its first keyframe starts at the next one)."""
+    import re
     r = _cli("resim", str(bag))
     assert r.returncode == 0, r.stdout + r.stderr
-    assert f"{n} wrenches compared" in r.stdout and "reproduced" in r.stdout
+    t0 = re.search(r"from the keyframe at step \d+ \(t = (\d+)\.(\d{9}) s\)", r.stdout)
+    assert t0, r.stdout
+    t0_ns = int(t0.group(1)) * 1_000_000_000 + int(t0.group(2))
+    n = sum(1 for m in BagReader(bag).messages(topics=["/probe/wrench"]) if stamped_doubles(m.data, 6)[0] >= t0_ns)
+    assert n > 1000 and f"{n} wrenches compared, 0 missing" in r.stdout and "reproduced" in r.stdout
     assert "APPROXIMATE" not in r.stdout
 
 

@@ -19,7 +19,7 @@ NS = 1_000_000_000
 
 DESIGN_TOPICS = {"/operator/pose", "/probe/pose", "/probe/wrench", "/operator/force_feedback",
                  "/deformable/mesh", "/deformable/probe_applied", "/deformable/time_anchor",
-                 "/probe/local_model", "/diagnostics"}
+                 "/probe/local_model", "/deformable/scene", "/deformable/keyframe", "/diagnostics"}
 ROS_OWN_TOPICS = {"/rosout", "/parameter_events"}
 DESIGN_SERVICES = {"/deformable/reset", "/sim_node/reset", "/probe_node/clutch"}
 
