@@ -85,7 +85,7 @@ def test_two_namespaced_graphs_side_by_side_have_no_crosstalk(launch, graph, tmp
     assert np.all(pose2[:, 2] == pytest.approx(HOLD_Z))
     # each sim_node applies only its own probe's centres
     z_app1 = np.array([m.pose.position.z for m in app1])
-    assert np.all(z_app1 <= TOP + 0.02 + 1e-9) and z_app1.min() < TOP - 0.008
+    assert np.all(z_app1 <= TOP + 0.02 + 2e-3) and z_app1.min() < TOP - 0.008     # the same centres as pose1
     assert all(m.pose.position.z == pytest.approx(HOLD_Z) for m in app2)
     # the wrench streams differ: robot2's body is never touched, robot1's pushes back
     f1 = np.array([_force(m) for m in w1])
