@@ -184,18 +184,24 @@ def test_clutch_lets_the_device_recentre_without_moving_the_probe(launch, graph)
     r = graph.call(SetBool, "/probe_node/clutch", SetBool.Request(data=True))
     assert r.success
     n = len(rig.probe)
-    # device travels 5 cm at 0.1 m/s while disengaged: the probe does not follow, feedback is zero
-    rig.stream(0.5, pose_fn=lambda i: (0.0002 * i, 0.0, 0.15), force_fn=lambda i: (0.0, 0.0, 1.0))
+    # device travels 5 cm at 0.1 m/s while disengaged, then rests there (as a hand does before it
+    # lets go of the clutch): the probe does not follow, feedback is zero
+    rig.stream(0.5, pose_fn=lambda i: (0.0002 * min(i, 249), 0.0, 0.15), force_fn=lambda i: (0.0, 0.0, 1.0))
+    rig.stream(0.05, pose_fn=lambda i: (0.0498, 0.0, 0.15))
     assert len(rig.probe) == n
     assert graph.snapshot(rig.fb)[-1][1].wrench.force.z == 0.0
     assert graph.call(SetBool, "/probe_node/clutch", SetBool.Request(data=False)).success
-    # continue from where the device was (0.0498 m): the probe starts where it was held
+    # continue from where the device was (0.0498 m): the probe starts where it was held and then
+    # moves as the device moves (relative motion). Each probe pose carries its device pose's stamp,
+    # so every one is checked against the pose it came from (the keep-one subscription may drop any).
     rig.stream(0.5, pose_fn=lambda i: (0.0498 + 0.00002 * i, 0.0, 0.15), force_fn=lambda i: (0.0, 0.0, 1.0))
     time.sleep(0.2)
-    after = [m.pose.position for _, m in graph.snapshot(rig.probe)[n:]]
+    after = [m for _, m in graph.snapshot(rig.probe)[n:]]
     assert len(after) > 100, "probe poses resume after re-engaging"
-    assert after[0].x == pytest.approx(held.x, abs=1e-9)        # no jump on re-engage ...
-    assert after[-1].x - after[0].x == pytest.approx(0.00002 * 249, abs=1e-9)   # ... then relative motion
+    for m in after:
+        sent = rig.sent[m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec]
+        assert m.pose.position.x - held.x == pytest.approx(sent[0] - 0.0498, abs=1e-9)   # no jump, then relative
+    assert after[-1].pose.position.x - held.x > 0.004                  # and it did move (5 mm sent)
     _stop_cleanly(p)
 
 
