@@ -282,10 +282,11 @@ def test_the_stale_zero_arrives_within_the_timeout_in_every_freeze_of_sim_node(l
     operator pose's it answered, or probe_node's clock from the watchdog; same host), and it
     arrives at this test's subscriber (the device) within that time, every time.
 
-    What used to hold probe_node for a whole freeze (docs/nodes.md, "Freezes of sim_node"): its
-    publish of probe/pose into sim_node's shared-memory port waited for the port's mutex, held
-    by the stopped process, with the GIL held; probe_node now talks UDP only
-    (probe_node.avoid_shared_memory_stalls)."""
+    What holds probe_node for a whole freeze in about 1 of 50 (docs/nodes.md, "Freezes of
+    sim_node"): its publish of probe/pose into sim_node's shared-memory port waits for the port's
+    mutex, held by the stopped process, with the GIL held (rmw_fastrtps's LOCALHOST range always
+    adds shared memory). Then its deadman (ros/deadman.py, a process of its own on UDP) sends
+    the zero: on time in every freeze."""
     import os
 
     stale = 0.1
@@ -294,8 +295,16 @@ def test_the_stale_zero_arrives_within_the_timeout_in_every_freeze_of_sim_node(l
                                      "reacquire_force_rate_n_per_s": 1.0e4})
     fb = graph.collect("/operator/force_feedback", WrenchStamped)
     wrenches = graph.collect("/probe/wrench", WrenchStamped, raw=True)     # sim_node's, as probe_node gets them
+    diag = graph.collect("/diagnostics", DiagnosticArray)
     sim.wait_for_log("ready", 90)
     p.wait_for_log("ready", 60)
+
+    def deadman_readers():
+        for _, a in reversed(graph.snapshot(diag)):
+            for st in a.status:
+                if st.name.startswith("probe_node"):
+                    return {kv.key: kv.value for kv in st.values}.get("deadman_readers")
+    wait_until(lambda: deadman_readers() == "1", 60, what="probe_node's deadman matched to this device")
     op = launch("freeze_operator", argv=[sys.executable, "-c", _OPERATOR_SCRIPT])
     op.wait_for_log("ready", 60)
     sent, arrived, late, behind = [], [], [], []
@@ -349,12 +358,10 @@ def test_the_stale_zero_arrives_within_the_timeout_in_every_freeze_of_sim_node(l
     # what this machine made a sleeping thread wait in that freeze (0 when it is quiet)
     print("last wrench before each SIGSTOP, s before it:", " ".join(f"{x:.4f}" for x in behind))
     assert len(sent) == 20 and all(x >= stale - 0.015 - b for x, b in zip(sent, behind)), list(zip(sent, behind))
-    # on time in every freeze but at most one: a stall of probe_node for a whole freeze (the zero sent
-    # as sim_node resumes, 0.40 s) was seen in 1 of 20 freezes of one CI run and 2 of 40 beside two
-    # busy neighbours; its cause is not found (issue 20 stays open on it): counted here, not hidden
+    # on time in every freeze: by probe_node's watchdog, or by its deadman where probe_node is held
     on_time = [x <= stale + 0.020 + d for x, d in zip(sent, late)]
     print(f"zero sent on time in {sum(on_time)} of {len(on_time)} freezes")
-    assert sum(on_time) >= 19, list(zip(sent, late))
+    assert all(on_time), list(zip(sent, late))
     # arrival at this test process: it sits on shared memory beside the frozen sim_node, where a
     # send into the stopped process's port can hold it as it held probe_node (docs/nodes.md); that
     # device-side stall is not fixed here, so one late arrival in 20 is allowed (seen once in 5 clean runs)
@@ -374,8 +381,10 @@ def test_the_local_model_renders_the_force_for_every_pose_at_once_and_converges_
     from deform_sim_ros.ros.local_model import LOCAL_MODEL_FIELDS
 
     # both rate limits open (the soft start of the first pose too): the render itself is checked
+    # (stale_timeout_s at its largest: a pause of this test's stream on a loaded machine must not
+    # make the next pose a re-acquisition, whose approach renders the model a few µm off)
     p = launch("probe_node", params={"max_force_rate_n_per_s": 1.0e6, "reacquire_force_rate_n_per_s": 1.0e6,
-                                     "max_force_n": 10.0})
+                                     "max_force_n": 10.0, "stale_timeout_s": 0.5})
     rig = Rig(graph)
     lm = graph.publisher("/probe/local_model", Float64MultiArray)
     rig.connected(p)

@@ -47,12 +47,11 @@ class SimRig:
         wait_until(lambda: len(self.wrench) > 50, timeout, what="wrenches")
 
     def hold(self, z, seconds, x=0.0):
-        """Publish the probe at (x, 0, z) for ``seconds``; the wrenches of the last 0.5 s (N)."""
+        """Publish the probe at (x, 0, z) for ``seconds``; the wrenches of its steady part (N)."""
         t_end = time.monotonic() + seconds
         while time.monotonic() < t_end:
             self.pose_pub.publish(_probe(z, x))
             time.sleep(0.005)
-        # steady part: the last 0.2 s (simulated) of the steps that used this centre
         ap = [m for _, m in self.g.snapshot(self.applied)
               if m.pose.position.z == z and m.pose.position.x == x]
         assert ap, f"no /deformable/probe_applied for z={z}"
@@ -60,11 +59,16 @@ class SimRig:
         t_end = t_first + int((seconds - 0.05) * NS)
         wait_until(lambda: self.g.snapshot(self.wrench) and _stamp_ns(self.g.snapshot(self.wrench)[-1][1].header) >= t_end,
                    30, what="the wrenches of the hold")
-        # the last 0.5 s (simulated) of the hold; a subscriber starved on a loaded machine may miss
-        # some of its 1 kHz samples, so the window is wide and any 20 of them do
-        f = np.array([[m.wrench.force.x, m.wrench.force.y, m.wrench.force.z] for _, m in self.g.snapshot(self.wrench)
-                      if t_end - 500_000_000 < _stamp_ns(m.header) <= t_end])
-        assert len(f) > 20, f"{len(f)} wrenches in the last 0.5 s of the hold"
+        # the steady part: the last 500 wrenches (0.5 s at 1 kHz) stamped at least 0.5 s (half a
+        # short hold) into the hold. A subscriber starved on a loaded machine misses some of its 1 kHz samples, and a
+        # sim_node that was held back skips stamps to stay on ROS time (honest time): any 20 do
+        t_steady = t_first + min(500_000_000, (t_end - t_first) // 2)
+        got = [(_stamp_ns(m.header), m) for _, m in self.g.snapshot(self.wrench)
+               if t_steady < _stamp_ns(m.header) <= t_end][-500:]
+        gaps = np.diff([s for s, _ in got]) if len(got) > 1 else np.array([0])
+        assert len(got) > 20, (f"{len(got)} wrenches stamped in the hold's last {(t_end - t_steady) * 1e-9:.2f} s; "
+                               f"largest stamp gap {gaps.max() * 1e-6:.1f} ms")
+        f = np.array([[m.wrench.force.x, m.wrench.force.y, m.wrench.force.z] for _, m in got])
         return f
 
     def status(self):

@@ -5,8 +5,9 @@ import numpy as np
 import pytest
 
 from deform_sim_ros.ros.feedback import FIRST_DT_S, MAX_DT_S, ForceShaper
-from deform_sim_ros.ros.pose_guard import (FIRST, FRAME, GAP, JUMP, LOG_PERIOD_S, MAX_DT_S, NONFINITE,
+from deform_sim_ros.ros.pose_guard import (FIRST, FRAME, GAP, JUMP, MAX_DT_S, NONFINITE,
                                           QUATERNION, REACQUIRE, PoseGuard)
+from deform_sim_ros.ros.quiet_log import QuietLog
 from deform_sim_ros.ros.reacquire import CATCH_M, Reacquisition
 from deform_sim_ros.ros.teleop import (TeleopMap, quat_from_rpy, quat_multiply, quat_normalized,
                                        quat_to_matrix)
@@ -214,21 +215,27 @@ def test_the_first_pose_after_a_gap_is_a_reacquisition_whatever_the_distance():
 
 def test_jump_warnings_are_rate_limited_under_an_alternating_stream():
     # the case: a square wave between two poses 5 mm apart every 10 ms opened a new jump
-    # episode each time and logged 291 lines in one second
+    # episode each time and logged 291 lines in one second. probe_node logs each rejection through
+    # its QuietLog (cause rejected_<reason>): here the same pair, on the stream's own clock.
     g = PoseGuard(max_speed_mps=0.1, reacquire_hold_s=0.1)
-    lines, t = [], 0.0
+    clock = [0.0]
+
+    class Lines(list):
+        def warning(self, text):
+            self.append((clock[0], text))
+
+    lines = Lines()
+    log = QuietLog(lines, clock=lambda: clock[0])
     for k in range(3000):                                            # 3 s at 1 kHz
-        t = k * 1e-3
-        p, r = g.filter((0.0, 0.0, 0.1 + (0.005 if (k // 10) % 2 else 0.0)), Q, t)
+        clock[0] = k * 1e-3
+        p, r = g.filter((0.0, 0.0, 0.1 + (0.005 if (k // 10) % 2 else 0.0)), Q, clock[0])
         if p is None:
-            held = g.should_log(r, t)
-            if held is not None:
-                lines.append((t, held))
+            log.warning(f"rejected_{r}", f"rejected ({r})")
     assert g.rejected[JUMP] > 500
-    assert len(lines) == 1 + int(3.0 // LOG_PERIOD_S)                 # one line, then one per 5 s
-    t2 = t + LOG_PERIOD_S
-    g.filter((0.0, 0.0, 0.2), Q, t2)
-    assert g.should_log(JUMP, t2) == g.rejected[JUMP] - 1            # the next line carries the count
+    times = [t for t, _ in lines]
+    assert 2 <= len(lines) <= 3 and all(b - a >= 1.0 for a, b in zip(times, times[1:]))   # ≤ 1 a second
+    assert log.count("rejected_jump") == g.rejected[JUMP]          # every one counted for /diagnostics
+    assert "more of this (rejected_jump)" in lines[1][1]            # a later line carries the count
 
 
 # ----------------------------------------------------------------------------- re-acquisition

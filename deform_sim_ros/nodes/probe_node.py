@@ -15,7 +15,7 @@ Pose path: each accepted operator pose is mapped (scale, rotation, offset, works
 published at once, keeping the operator's header stamp. Rejected (deform_sim_ros.ros.pose_guard):
 NaN/Inf components, a non-unit quaternion, a frame_id other than ``device_frame`` (or empty),
 and jumps faster than ``max_speed_mps`` by receive time (a jump that lasts ``reacquire_hold_s``
-is re-acquired). Logged at most once per cause every 5 s (with the count since the last line),
+is re-acquired). Logged at most once per cause per second (QuietLog, with the count since the last line),
 counted in /diagnostics, never passed on.
 
 Re-acquisition (deform_sim_ros.ros.reacquire): the first pose, the first after a gap longer than
@@ -83,6 +83,7 @@ from ..ros.executor import EXECUTORS, main_exit
 from ..ros.feedback import ForceShaper
 from ..ros.local_model import LOCAL_MODEL_FIELDS, LocalContactModel, MediatedContactModel
 from ..ros.pose_guard import JUMP, PoseGuard
+from ..ros.deadman import Deadman, close_in_background
 from ..ros.quiet_log import QuietLog
 from ..ros.reacquire import Reacquisition, device_step
 from ..ros.rate import RateLoop
@@ -168,6 +169,9 @@ SPEC = [
             "contact update (sphere_fem: 6.1e3)", "N/m^1.5", low=0.0, high=1.0e9, low_open=True,
             read_only="the local model is built at start-up"),
     P.Param("watchdog_rate_hz", 200.0, "rate of the staleness check", "Hz", low=1.0, high=2000.0),
+    P.Param("deadman", True, "a process of its own beside probe_node sends zero force on the device's topics "
+            "when probe_node itself has not run for stale_timeout_s (stopped, or held by a frozen neighbour; "
+            "ros/deadman.py)", read_only="the deadman process is started with the node"),
     P.Param("diagnostics_rate_hz", 1.0, "rate of /diagnostics", "Hz", low=0.01, high=100.0),
     P.Param("executor", "events", "rclpy executor", choices=EXECUTORS,
             read_only="the executor is chosen at start-up"),
@@ -246,6 +250,16 @@ class ProbeNode(Node):
         # the device's pose (and velocity) in, its force command out: the profile's topics
         self.device = device_io.DeviceIO(self, p.device_profile, p.device_namespace, self._on_operator_pose,
                                          self.log, qos.HAPTIC_SUB, qos.HAPTIC_PUB)
+        self._deadman = None            # started with the node (start()): ros/deadman.py
+        self._deadman_targets = [(self.pub_fb.topic_name, "wrench_stamped")]   # resolved: remaps, namespace
+        if self.device.topics.command:
+            self._deadman_targets.append((self.device.resolved(self.device.topics.command),
+                                          "wrench_stamped" if self.device.profile.command_type == device_io.WRENCH_STAMPED
+                                          else "vector3"))
+        if self.pub_wrench_cmd is not None:
+            self._deadman_targets.append((self.pub_wrench_cmd.topic_name, "wrench"))
+        if self.pub_vec_cmd is not None:
+            self._deadman_targets.append((self.pub_vec_cmd.topic_name, "vector3"))
         self.create_subscription(WrenchStamped, "probe/wrench", self._on_wrench, qos.HAPTIC_SUB, raw=True)
         self.create_subscription(Float64MultiArray, "probe/local_model", self._on_local_model,
                                  qos.HAPTIC_SUB, raw=True)
@@ -280,11 +294,16 @@ class ProbeNode(Node):
                 self.guard.gap = p.stale_timeout_s
         if "watchdog_rate_hz" in changed:
             self._watchdog.set_rate(p.watchdog_rate_hz)
+        if self._deadman is not None and changed.keys() & {"stale_timeout_s", "watchdog_rate_hz"}:
+            self._deadman.set_timeout(*self._deadman_limits(p))
         if "diagnostics_rate_hz" in changed:
             self._diag.set_rate(p.diagnostics_rate_hz)
 
     def start(self):
         sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)   # the watchdog waits ≤ ~0.5 ms for the GIL
+        if self.p.deadman:
+            self._deadman = Deadman(self._deadman_targets, self.p.device_frame, f"{self.get_name()}_deadman",
+                                    self.get_namespace(), *self._deadman_limits(self.p))
         self._watchdog.start()
         self._diag.start()
         self.get_logger().info(
@@ -297,6 +316,20 @@ class ProbeNode(Node):
             loop.request_stop()
         for loop in (self._watchdog, self._diag):
             loop.join(2.0)
+        if self._deadman is not None:
+            close_in_background(self._deadman).join(3.0)
+
+    @staticmethod
+    def _deadman_limits(p) -> tuple[float, float]:
+        """(timeout, margin) of the deadman's rule (ros/deadman.py, (1)): stale_timeout_s, and
+        three watchdog periods without a sign of life."""
+        return p.stale_timeout_s, 3.0 / p.watchdog_rate_hz
+
+    def _beat(self, now: float) -> None:
+        """A sign of life for the deadman (caller holds the lock), once the loop is closed."""
+        if self._deadman is not None and self.n["feedback"] > 0:
+            fresh = (min(self._last_pose_rx or 0.0, self._last_wrench_rx or 0.0) if self.map.engaged else 0.0)
+            self._deadman.beat(now, fresh)
 
     def _loop_error(self, e):
         if self.context.ok():               # not the context going down under a loop at SIGINT
@@ -314,14 +347,11 @@ class ProbeNode(Node):
         with self._lock:
             pos, reason = self.guard.filter(v[0:3], v[3:7], now, fid)
         if pos is None:
-            held = self.guard.should_log(reason, now)   # ≤ 1 line per cause per 5 s; /diagnostics counts all
-            if held is not None:
-                more = f"; {held} more since the last line" if held else ""
-                self.get_logger().warning(
-                    f"{self.device.topics.pose} rejected ({reason}): frame {fid!r}, position {v[0:3]}, "
-                    f"orientation {v[3:7]} (expected frame {self.p.device_frame!r} or '', finite values, a unit "
-                    f"quaternion, at most {self.p.max_speed_mps} m/s){more}; at most one line per cause every 5 s, "
-                    f"all counted in /diagnostics")
+            self.log.warning(                   # ≤ 1 line per cause per second; /diagnostics counts all
+                f"rejected_{reason}",
+                f"{self.device.topics.pose} rejected ({reason}): frame {fid!r}, position {v[0:3]}, "
+                f"orientation {v[3:7]} (expected frame {self.p.device_frame!r} or '', finite values, a unit "
+                f"quaternion, at most {self.p.max_speed_mps} m/s)")
             return
         with self._lock:
             self._last_pose_rx = now
@@ -362,6 +392,8 @@ class ProbeNode(Node):
         """sat(k·Rᵀ·f_w), rate-limited; during a soft start at reacquire_force_rate_n_per_s, which
         ends once the re-acquisition is over, its minimum time has passed and the output is on
         target (so that the normal rate limit never takes over from a lagging output)."""
+        if self._deadman is not None and self._deadman.fired():
+            self._zero_stale(now)       # the deadman zeroed the device: the force comes back from zero, softly
         soft = self._soft
         if soft and dt is None:
             dt = MIN_TICK_S             # a feedback on probe/wrench counts as one device tick while soft
@@ -455,6 +487,7 @@ class ProbeNode(Node):
         self.pub_fb.publish(buf)
         self.device.send(buf, f)                # the driver's command topic, if the profile has one
         self._last_feedback_tx = now
+        self._beat(now)
         self.n["feedback"] += 1
         mag = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
         self._peak_feedback = max(self._peak_feedback, mag)
@@ -481,6 +514,9 @@ class ProbeNode(Node):
                 f = self._zero_stale(now)
                 t_ns = self.get_clock().now().nanoseconds
                 self._send_feedback(cdr.split_stamp(t_ns), f, now)
+            if self._deadman is not None and self._deadman.fired():
+                self._zero_stale(now)       # the deadman zeroed the device: the force comes back softly
+            self._beat(now)                 # a sign of life: this tick got the node's lock
 
     def _stale_reason(self, now: float) -> str:
         """Which input is missing, by name: what a user checks first (``ros2 topic hz``)."""
@@ -510,6 +546,9 @@ class ProbeNode(Node):
 
     # ------------------------------------------------------------- diagnostics
     def _diagnostics_tick(self):
+        if self._deadman is not None and not self._deadman.alive() and self.context.ok():
+            self.log.error("deadman_down", "the deadman process is gone (killed?): restarted")
+            self._deadman.start()
         try:
             self._publish_diagnostics()
         except Exception as e:  # noqa: BLE001 - a report is lost, the node goes on
@@ -540,6 +579,10 @@ class ProbeNode(Node):
             "feedback_source": "local_model" if self._rendering(time.monotonic()) else "wrench",
             "local_models_received": self.n["models"], "bad_local_models": self.n["bad_model"],
             "rendered_feedback": self.n["rendered"],
+            "deadman": "off" if self._deadman is None else self._deadman.state(),
+            "deadman_readers": 0 if self._deadman is None else self._deadman.readers(),
+            "deadman_episodes": 0 if self._deadman is None else self._deadman.episodes,
+            "deadman_restarts": 0 if self._deadman is None else self._deadman.restarts,
             **self.device.diagnostics(), **self.log.diagnostics(),
         }
         st.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
@@ -558,7 +601,12 @@ def avoid_shared_memory_stalls(environ=None) -> bool:
     2 of 60 SIGSTOPs of sim_node (py-spy: ``Publisher.publish`` of probe/pose in
     ``SharedMemManager::Port::try_push`` → ``interprocess_mutex::lock``). A UDP send on loopback
     never waits for the receiver. Set ``FASTDDS_BUILTIN_TRANSPORTS`` (e.g. ``DEFAULT``) to choose
-    otherwise. Returns whether it set it."""
+    otherwise. Returns whether it set it.
+
+    Only under the SUBNET / SYSTEM_DEFAULT discovery ranges: under
+    ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` rmw_fastrtps (Jazzy, participant.cpp) replaces the
+    built-in transports by shared memory + UDPv4 and this variable has no effect; there the
+    deadman (ros/deadman.py), a process of its own on UDP, sends the zero a held probe_node cannot."""
     env = os.environ if environ is None else environ
     if env.get("FASTDDS_BUILTIN_TRANSPORTS") or env.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp") != "rmw_fastrtps_cpp":
         return False

@@ -28,10 +28,11 @@ probe held, the force was zero) is reported as ``gap`` and re-acquired the same 
 distance; the very first pose as ``first``. A jump back is an offset like any other.
 Speeds are in the device frame, m/s.
 
-Warnings. :meth:`PoseGuard.should_log` rate-limits the node's log lines per cause: the first
-rejection of a cause is logged at once, then at most one line per :data:`LOG_PERIOD_S` (with the
-count since the last line), whatever the stream does (an alternating stream opened a new jump
-episode every 10 ms: 291 lines in one second).
+Warnings. The guard only counts (:attr:`PoseGuard.rejected`); probe_node logs each rejection
+through its :class:`~deform_sim_ros.ros.quiet_log.QuietLog`, cause ``rejected_<reason>``: the
+first at once, then at most one line per cause per second with the count since the last line,
+whatever the stream does (an alternating stream opened a new jump episode every 10 ms: 291
+lines in one second).
 
 Stamps. Nothing here reads a header stamp: every verdict is on receive times. An unstamped
 device input (the Force Dimension node's Point, deform_sim_ros.ros.device_io) reaches the guard
@@ -45,7 +46,6 @@ import math
 MIN_DT_S = 1e-3
 MAX_DT_S = 0.01
 QUAT_NORM_TOL = 0.1
-LOG_PERIOD_S = 5.0
 NONFINITE = "nonfinite"
 QUATERNION = "quaternion"
 FRAME = "frame"
@@ -69,7 +69,7 @@ class PoseGuard:
 
     ``frame_id``: the expected frame ('' accepts any). :attr:`new_cause` tells after each call
     whether a rejection is the first of its cause (per reason; per frame id for ``frame``; per
-    episode for ``jump``); :meth:`should_log` says whether the node logs it (module docstring).
+    episode for ``jump``).
     """
 
     def __init__(self, max_speed_mps: float = 2.0, frame_id: str = "", reacquire_hold_s: float = 0.1,
@@ -90,8 +90,6 @@ class PoseGuard:
         self.last_speed = 0.0
         self.new_cause = False
         self._causes: set = set()
-        self._log_next: dict = {}                 # cause → earliest time of its next log line
-        self._log_held: dict = {}                 # cause → rejections not logged since its last line
         self._out: tuple[float, float, float] | None = None
         self._t_out = 0.0
         self._t_prev = 0.0
@@ -108,16 +106,6 @@ class PoseGuard:
         self.new_cause = cause not in self._causes
         self._causes.add(cause)
         return None, reason
-
-    def should_log(self, reason: str, now: float) -> int | None:
-        """After a rejection of ``reason`` at ``now`` (s): None to stay silent, else the number of
-        rejections of that reason left unlogged since its previous line (0 the first time). At
-        most one line per reason per :data:`LOG_PERIOD_S`."""
-        if now < self._log_next.get(reason, -math.inf):
-            self._log_held[reason] = self._log_held.get(reason, 0) + 1
-            return None
-        self._log_next[reason] = now + LOG_PERIOD_S
-        return self._log_held.pop(reason, 0)
 
     def filter(self, position, orientation, recv_s: float, frame_id: str = ""):
         """(position to publish or None, reason or None) for a pose received at ``recv_s`` (s).
