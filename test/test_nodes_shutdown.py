@@ -8,8 +8,9 @@ starts the executable, waits for its ready line, waits a random 0–0.4 s more (
 at any phase of its loops), sends SIGINT or SIGTERM (alternating) to its process group, as a
 terminal or ``ros2 launch`` does, and requires exit code 0 within 2 s of the signal.
 
-The default run makes 50 tries in all, spread over the seven executables (sim_node 8, the
-others 7), within about 3 minutes here. ``DEFORM_SIM_SHUTDOWN_TRIES=50`` makes 50 tries of each
+The default run makes 28 tries in all, four of each of the seven executables (two SIGINT, two
+SIGTERM), within about 1.5 minutes here: the suite's share of this check (100 of 100 tries of
+each passed when it was written). ``DEFORM_SIM_SHUTDOWN_TRIES=50`` makes 50 tries of each
 (half of them SIGINT, half SIGTERM); ``DEFORM_SIM_SHUTDOWN_EXES=sim_node,probe_node`` picks
 executables. With ``-s`` each executable prints its counts and its slowest time to exit.
 """
@@ -31,7 +32,7 @@ REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config"
 BAG = REPO / "bags" / "session_sphere_press"
 EXIT_WITHIN_S = 2.0
-DEFAULT_TOTAL_TRIES = 50
+DEFAULT_TOTAL_TRIES = 28
 READY_TIMEOUT_S = 90.0
 
 # executable -> (--ros-args arguments, the log text that says it is up)

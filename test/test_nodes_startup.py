@@ -17,10 +17,10 @@ pytest.importorskip("rclpy")
 from conftest import REPO  # noqa: E402
 
 _CHECK = """
-import numpy as np
-from deform_sim_ros.core import Simulation, load_scene
+import sys
 from deform_sim_ros.core.warm import warm_scene
-warm_scene("flag")                                   # what sim_node does with its scene, once more
+for name in sys.argv[1:]:
+    warm_scene(name)                                 # what a node does with its scene
 from numba.core.registry import CPUDispatcher
 import deform_sim_ros.core.kernels as kn, deform_sim_ros.core.contact as ct
 missed = {}
@@ -33,7 +33,23 @@ print("MISSED", missed)
 """
 
 
-def test_warm_fills_the_cache_with_every_kernel_the_scene_calls(tmp_path, ros_env):
+def test_after_the_set_up_a_node_compiles_nothing(ros_env):
+    """After the README's set-up (scripts/bootstrap.sh runs ``deform-sim warm``; scripts/test.sh
+    runs it first), a fresh process doing what a node does with the shipped scenes finds every
+    kernel in numba's cache (the one beside the sources): a first start compiles nothing. A
+    kernel edited since the last set-up is reported here until the set-up runs again."""
+    env = {k: v for k, v in ros_env.items() if k != "NUMBA_CACHE_DIR"}
+    r = subprocess.run([sys.executable, "-c", _CHECK, "flag", "sphere", "sphere_fem"], env=env, cwd=REPO,
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "MISSED {}" in r.stdout, ("kernels compiled at a first start (run scripts/bootstrap.sh): "
+                                     + r.stdout[-2000:])
+
+
+@pytest.mark.skipif(not os.environ.get("DEFORM_SIM_COLD_WARM_TEST"),
+                    reason="compiles the flag's kernels from an empty cache (30-80 s); "
+                           "DEFORM_SIM_COLD_WARM_TEST=1 runs it")
+def test_warm_fills_an_empty_cache_with_every_kernel_the_scene_calls(tmp_path, ros_env):
     """After ``deform-sim warm flag`` into an empty cache, a fresh process doing what a node does
     with the flag compiles nothing: every kernel comes from the cache."""
     env = dict(ros_env, NUMBA_CACHE_DIR=str(tmp_path / "numba"))
@@ -42,8 +58,8 @@ def test_warm_fills_the_cache_with_every_kernel_the_scene_calls(tmp_path, ros_en
     assert r.returncode == 0, r.stderr[-2000:]
     assert "warm: flag" in r.stdout
     assert any((tmp_path / "numba").rglob("*.nbc")), "no cache files written"
-    r = subprocess.run([sys.executable, "-c", _CHECK], env=env, cwd=REPO, capture_output=True, text=True,
-                       timeout=600)
+    r = subprocess.run([sys.executable, "-c", _CHECK, "flag"], env=env, cwd=REPO, capture_output=True,
+                       text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]
     assert "MISSED {}" in r.stdout, r.stdout[-2000:]
 

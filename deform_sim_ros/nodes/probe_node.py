@@ -317,7 +317,7 @@ class ProbeNode(Node):
         for loop in (self._watchdog, self._diag):
             loop.join(2.0)
         if self._deadman is not None:
-            close_in_background(self._deadman).join(3.0)
+            close_in_background(self._deadman).join(1.5)
 
     @staticmethod
     def _deadman_limits(p) -> tuple[float, float]:

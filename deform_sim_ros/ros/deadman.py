@@ -233,14 +233,19 @@ class Deadman:
             return True
         return False
 
-    def close(self, timeout: float = 2.0) -> None:
-        """Stop the child (closing its stdin tells it), then free the block."""
+    def close(self, timeout: float = 1.0) -> None:
+        """Stop the child (closing its stdin tells it: it sends its zeros and exits), then free
+        the block. A child still starting (no publisher yet: nothing to send) is killed at once,
+        so that a node stopped during its start-up exits at once too."""
         if self._proc is not None:
+            ready = self.ready()
             try:
                 self._proc.stdin.close()
             except OSError:
                 pass
             try:
+                if not ready:
+                    self._proc.kill()
                 self._proc.wait(timeout)
             except subprocess.TimeoutExpired:
                 self._proc.kill()                   # SIGKILL also ends a stopped child
@@ -352,7 +357,7 @@ def main(argv=None) -> None:
     child_main(a.fd, targets, a.frame, a.name, a.namespace, a.rate, a.parent)
 
 
-def close_in_background(deadman: Deadman, timeout: float = 2.0) -> threading.Thread:
+def close_in_background(deadman: Deadman, timeout: float = 1.0) -> threading.Thread:
     """:meth:`Deadman.close` from a helper thread (a node shutting down never hangs on it)."""
     t = threading.Thread(target=deadman.close, args=(timeout,), name="deadman_stop", daemon=True)
     t.start()
