@@ -112,11 +112,22 @@ def test_setting_an_unknown_parameter_names_it_and_lists_the_nodes_parameters(la
     p = launch(node)
     client = AsyncParameterClient(graph.node, node)
     assert client.wait_for_services(timeout_sec=90.0), p.text()[-2000:]
+    p.wait_for_log("ready" if node == "probe_node" else "waiting for the loop to close", 90)   # up and spinning
+
+    def call(send):
+        # a request sent while DDS is still matching the service's response writer to this client
+        # gets no answer (discovery of the request reader is what wait_for_services sees): ask again
+        for _ in range(3):
+            fut = send()
+            try:
+                wait_until(fut.done, 10, what="a parameter service response")
+                return fut.result()
+            except AssertionError:
+                continue
+        raise AssertionError(f"no parameter service response from {node} in 3 requests")
 
     def set_(name, value):
-        fut = client.set_parameters([Parameter(name, value=value)])
-        wait_until(fut.done, 30, what="a parameter service response")
-        r = fut.result().results[0]
+        r = call(lambda: client.set_parameters([Parameter(name, value=value)])).results[0]
         return r.successful, r.reason
 
     ok, reason = set_("max_forse_n", 2.0)                              # `ros2 param set /n max_forse_n 2.0`
@@ -127,9 +138,8 @@ def test_setting_an_unknown_parameter_names_it_and_lists_the_nodes_parameters(la
     assert "Invalid access" not in reason and "use_sim_time" not in reason.split("its parameters: ")[1]
     ok, reason = set_("zzz", 1)
     assert not ok and "(did you mean" not in reason and "is not a parameter of" in reason
-    fut = client.set_parameters_atomically([Parameter("max_force_n", value=2.0), Parameter("nope", value=1)])
-    wait_until(fut.done, 30, what="a parameter service response")
-    r = fut.result().result
+    r = call(lambda: client.set_parameters_atomically([Parameter("max_force_n", value=2.0),
+                                                      Parameter("nope", value=1)])).result
     assert not r.successful and "parameter 'nope' is not a parameter of" in r.reason
     if node == "probe_node":                                           # a known name still goes through
         assert set_("max_force_n", 2.0) == (True, "")

@@ -1055,7 +1055,8 @@ class ReducedSimulation(Simulation):
         """Compute the residual columns of the free surface vertices within ``radius`` (m) of
         ``center`` (m, the body's frame) that have none, nearest first, ``batch`` vertices per
         sparse solve, until ``budget_s`` (s, wall) is spent — checked between batches, so one call
-        overruns it by at most one batch (level-6 sphere: 4.3 / 3.8 ms per vertex in a batch of 8 /
+        overruns it by at most one batch, and a budget > 0 always buys the first batch (a thread
+        starved while it picks the candidates still makes progress) (level-6 sphere: 4.3 / 3.8 ms per vertex in a batch of 8 /
         16 neighbours, 17 ms alone). Returns how many of those vertices still lack columns (0: all
         known).
 
@@ -1078,7 +1079,7 @@ class ReducedSimulation(Simulation):
         cand = cand[self._free_v[cand] & (self._res_start[cand] < 0)]
         cand = cand[np.argsort(np.linalg.norm(self._X[cand] - c, axis=1), kind="stable")]
         done = 0
-        while done < len(cand) and time.perf_counter() - t0 < budget_s:
+        while done < len(cand) and (done == 0 < budget_s or time.perf_counter() - t0 < budget_s):
             grp = cand[done:done + batch]
             done += batch
             mine, _ = self._claim([int(j) for j in grp])
