@@ -131,6 +131,7 @@ class Simulation:
         self._g = np.zeros(3) if scene.forces.gravity is None else np.asarray(scene.forces.gravity, dtype=np.float64)
         # the divergence guard (core/guard.py): a reduced model anchors it once its modes exist
         self._guard = EnergyBudget(self) if self._guard_at_init else None
+        self._rest_bound = self._bound_state()
 
     def _update_kernel_tail(self):
         st, u = self._state, self._model
@@ -463,6 +464,26 @@ class Simulation:
     def _set_adapt_every(self):
         self.adapt_every = min(max(ADAPT_WORK // self.substeps, ADAPT_EVERY[0]), ADAPT_EVERY[1])
 
+    def _bound_state(self):
+        """What the state-following bound keeps between steps: substeps, h (s), dt_bound (s), the
+        ω estimates (rad/s) and the power iteration's warm start (copied)."""
+        z = self._pi_z.copy() if self.adaptive_bound else None
+        return (self.substeps, self.h, self.dt_bound, self.omega_tangent, self.omega_elastic, self.omega_max, z)
+
+    def _restore_rest_bound(self):
+        """Back to the bound as it was built at rest (:meth:`reset`): the substep count a run from
+        rest starts with, and the same warm start and re-estimate schedule, so that a reset
+        simulation repeats a fresh one's trajectory bit for bit (a bound raised by an earlier run
+        would otherwise change the substeps of the next one)."""
+        n_sub, h, self.dt_bound, self.omega_tangent, self.omega_elastic, self.omega_max, z = self._rest_bound
+        if z is not None:
+            np.copyto(self._pi_z, z)
+        self._since_adapt = 0
+        if n_sub != self.substeps:
+            self.substeps, self.h = n_sub, h
+            self._kernel_tail = (self.substeps, self.h) + self._kernel_tail[2:]
+            self._set_adapt_every()
+
     def _adapt_substeps(self, iters: int = ADAPT_ITERS):
         """Re-estimate ω_el on the current state and re-choose the substep count (see above)."""
         it = self.scene.integrator
@@ -711,8 +732,11 @@ class Simulation:
             kn.check_state(self._state.x, self._X, self._prm[kn.P_DMAX], self._prm)
 
     def reset(self) -> None:
-        """Back to the scene's initial state, probe removed, time 0."""
+        """Back to the scene's initial state, probe removed, time 0; the state-following bound back
+        to its rest substeps and warm start (:meth:`_restore_rest_bound`)."""
         self._state.load(self._rest_state)
+        if getattr(self, "_rest_bound", None) is not None:
+            self._restore_rest_bound()
         self._good = self._state.copy()
         kn.check_state(self._state.x, self._X, self._prm[kn.P_DMAX], self._prm)
         self._since_snapshot = 0
