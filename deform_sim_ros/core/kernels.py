@@ -207,40 +207,47 @@ def elastic_forces(x, f, X, m_idx, m_par, prm, flg):
         fem_forces(x, f, X, m_idx, m_par, prm[P_MU], prm[P_LM] - prm[P_MU], flg[F_ROTATION])
 
 
+@njit(cache=True, nogil=True, inline="always")
+def point_force(m, vx, vy, vz, use_g, gx, gy, gz, use_damp, c, use_drag, ca, wx, wy, wz):
+    """One particle's per-particle force (N) at velocity v (m/s), mass m (kg): gravity m g
+    (paper eq. 7), viscous −c m v, quadratic drag −C_a |v − w| (v − w) (eq. 8), summed in that
+    order from 0 (the one arithmetic of :func:`point_forces` and of the fused update in
+    :func:`step_explicit`)."""
+    fx = 0.0
+    fy = 0.0
+    fz = 0.0
+    if use_g:                                   # paper eq. 7: F_g = m g
+        fx += m * gx
+        fy += m * gy
+        fz += m * gz
+    if use_damp:                                # viscous −c m v (attenuation, Fig. 3)
+        fx -= c * m * vx
+        fy -= c * m * vy
+        fz -= c * m * vz
+    if use_drag:                                # paper eq. 8 on v − w: −C_a |v−w| (v−w)
+        rx, ry, rz = vx - wx, vy - wy, vz - wz
+        s = math.sqrt(rx * rx + ry * ry + rz * rz)
+        fx -= ca * s * rx
+        fy -= ca * s * ry
+        fz -= ca * s * rz
+    return fx, fy, fz
+
+
 @njit(cache=True, nogil=True)
 def point_forces(x, v, f, mass, prm, flg):
     """f ← the per-particle force components at state (x, v), N: gravity m g (paper eq. 7),
-    viscous −c m v, quadratic drag −C_a |v − w| (v − w) (eq. 8). Overwrites f."""
-    n = x.shape[0]
-    gx, gy, gz = prm[P_G], prm[P_G + 1], prm[P_G + 2]
+    viscous −c m v, quadratic drag −C_a |v − w| (v − w) (eq. 8) (:func:`point_force`).
+    Overwrites f."""
     use_g = flg[F_GRAVITY] != 0
     use_drag = flg[F_DRAG] != 0
     use_damp = flg[F_DAMP] != 0
+    gx, gy, gz = prm[P_G], prm[P_G + 1], prm[P_G + 2]
     c = prm[P_C]
     ca = prm[P_CA]
     wx, wy, wz = prm[P_WIND], prm[P_WIND + 1], prm[P_WIND + 2]
-    for i in range(n):
-        fx = 0.0
-        fy = 0.0
-        fz = 0.0
-        m = mass[i]
-        if use_g:                                   # paper eq. 7: F_g = m g
-            fx += m * gx
-            fy += m * gy
-            fz += m * gz
-        if use_damp:                                # viscous −c m v (attenuation, Fig. 3)
-            fx -= c * m * v[i, 0]
-            fy -= c * m * v[i, 1]
-            fz -= c * m * v[i, 2]
-        if use_drag:                                # paper eq. 8 on v − w: −C_a |v−w| (v−w)
-            rx, ry, rz = v[i, 0] - wx, v[i, 1] - wy, v[i, 2] - wz
-            s = math.sqrt(rx * rx + ry * ry + rz * rz)
-            fx -= ca * s * rx
-            fy -= ca * s * ry
-            fz -= ca * s * rz
-        f[i, 0] = fx
-        f[i, 1] = fy
-        f[i, 2] = fz
+    for i in range(x.shape[0]):
+        f[i, 0], f[i, 1], f[i, 2] = point_force(mass[i], v[i, 0], v[i, 1], v[i, 2], use_g, gx, gy, gz,
+                                                use_damp, c, use_drag, ca, wx, wy, wz)
 
 
 @njit(cache=True, nogil=True)
@@ -267,6 +274,13 @@ def total_forces(x, v, f, X, mass, m_idx, m_par, b_idx, b_w, aero, faces, prm, f
     The probe is not a force here: it is a constraint applied after each substep
     (:func:`contact_pass`)."""
     point_forces(x, v, f, mass, prm, flg)
+    add_forces(x, v, f, X, m_idx, m_par, b_idx, b_w, aero, faces, prm, flg)
+
+
+@njit(cache=True, nogil=True)
+def add_forces(x, v, f, X, m_idx, m_par, b_idx, b_w, aero, faces, prm, flg):
+    """f += the force components other than :func:`point_forces` (elastic model, spring damping,
+    and the cloth's surface forces unless they are held over the step, ``F_SLOW``). N."""
     if flg[F_MODEL] == MODEL_SPRINGS:
         spring_forces(x, v, f, m_idx, m_par)
     else:
@@ -310,9 +324,17 @@ def contact_response(x, v, x0, v0, h, i, nx, ny, nz, e, mus, muk, vth):
     whichever integrator ran), so a sticking particle does not creep; the caller projects what is
     still inside onto the surface. Returns nothing; x[i], v[i] are updated in place.
     """
+    contact_response_at(x, v, i, x0[i, 0], x0[i, 1], x0[i, 2], v0[i, 0], v0[i, 1], v0[i, 2], h, nx, ny, nz,
+                        e, mus, muk, vth)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def contact_response_at(x, v, i, x0x, x0y, x0z, v0x, v0y, v0z, h, nx, ny, nz, e, mus, muk, vth):
+    """:func:`contact_response` with particle i's substep-start position x₀ (m) and velocity v₀
+    (m/s) given as numbers (the fused update of :func:`step_explicit` holds them in registers)."""
     vx, vy, vz = v[i, 0], v[i, 1], v[i, 2]
     vn = vx * nx + vy * ny + vz * nz
-    vn0 = v0[i, 0] * nx + v0[i, 1] * ny + v0[i, 2] * nz
+    vn0 = v0x * nx + v0y * ny + v0z * nz
     target = -e * vn0 if vn0 < -vth else 0.0
     vn_new = vn if vn > target else target
     jn = vn_new - vn                                   # normal impulse / mass, m/s
@@ -325,9 +347,9 @@ def contact_response(x, v, x0, v0, h, i, nx, ny, nz, e, mus, muk, vth):
     nvx = vn_new * nx + scale * tx
     nvy = vn_new * ny + scale * ty
     nvz = vn_new * nz + scale * tz
-    x[i, 0] = x0[i, 0] + h * nvx
-    x[i, 1] = x0[i, 1] + h * nvy
-    x[i, 2] = x0[i, 2] + h * nvz
+    x[i, 0] = x0x + h * nvx
+    x[i, 1] = x0y + h * nvy
+    x[i, 2] = x0z + h * nvz
     v[i, 0] = nvx
     v[i, 1] = nvy
     v[i, 2] = nvz
@@ -337,42 +359,56 @@ def contact_response(x, v, x0, v0, h, i, nx, ny, nz, e, mus, muk, vth):
 def apply_colliders(x, v, x0, v0, h, inv_mass, prm, flg):
     """Pole and floor contact after a substep of size h (s); x0, v0 (N,3) are the position (m)
     and velocity (m/s) at the start of the substep. See :func:`contact_response` and
-    :mod:`.constraints`.
+    :mod:`.constraints`; each free particle by :func:`collide_particle` (the particles are
+    independent: pole then floor per particle is the same as the pole on all, then the floor)."""
+    if flg[F_POLE] == 0 and flg[F_FLOOR] == 0:
+        return
+    cp = collider_params(prm, flg)
+    for i in range(x.shape[0]):
+        if inv_mass[i] != 0.0:
+            collide_particle(x, v, i, x0[i, 0], x0[i, 1], x0[i, 2], v0[i, 0], v0[i, 1], v0[i, 2], h, cp)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def collider_params(prm, flg):
+    """The colliders' parameters as one tuple for :func:`collide_particle` (read once per pass)."""
+    return (flg[F_POLE] != 0, prm[P_POLE_EPS], prm[P_POLE_X], prm[P_POLE_X + 1], prm[P_POLE_E], prm[P_POLE_MUS],
+            prm[P_POLE_MUK], prm[P_POLE_VTH], prm[P_POLE_PAPER] != 0.0, prm[P_POLE_K], prm[P_POLE_BETA],
+            flg[F_FLOOR] != 0, prm[P_FLOOR_Z], prm[P_FLOOR_E], prm[P_FLOOR_MUS], prm[P_FLOOR_MUK], prm[P_FLOOR_VTH])
+
+
+@njit(cache=True, nogil=True, inline="always")
+def collide_particle(x, v, i, x0x, x0y, x0z, v0x, v0y, v0z, h, cp):
+    """Pole, then floor, for the free particle i after a substep of size h (s); (x0x, x0y, x0z) and
+    (v0x, v0y, v0z) its position (m) and velocity (m/s) at the substep's start; ``cp`` from
+    :func:`collider_params`.
 
     Pole: the vertical axis through ``prm[P_POLE_X:+2]``; a particle at horizontal distance
     d < ε is in contact, n = its horizontal offset / d (paper eqs. 12–14 replaced by impact
-    restitution and Coulomb friction); what is still inside after the response is projected
-    onto d = ε. Floor: z < z₀ is in contact, n = +z, projected onto z = z₀.
+    restitution and Coulomb friction, :func:`contact_response`); what is still inside after the
+    response is projected onto d = ε. Floor: z < z₀ is in contact, n = +z, projected onto z = z₀.
     """
-    n = x.shape[0]
-    if flg[F_POLE] != 0:
-        eps = prm[P_POLE_EPS]
-        e, mus, muk, vth = prm[P_POLE_E], prm[P_POLE_MUS], prm[P_POLE_MUK], prm[P_POLE_VTH]
-        ax, ay = prm[P_POLE_X], prm[P_POLE_X + 1]
-        for i in range(n):
-            if inv_mass[i] == 0.0:
-                continue
-            ox = x[i, 0] - ax
-            oy = x[i, 1] - ay
-            dist = math.sqrt(ox * ox + oy * oy)
-            if dist >= eps:
-                continue
+    (pole, eps, ax, ay, e, mus, muk, vth, paper, kk, bb, floor_, z0, fe, fmus, fmuk, fvth) = cp
+    if pole:
+        ox = x[i, 0] - ax
+        oy = x[i, 1] - ay
+        dist = math.sqrt(ox * ox + oy * oy)
+        if not dist >= eps:                        # (NaN included, as a non-finite state is caught later)
             if dist > 1e-12:
                 nx, ny = ox / dist, oy / dist
             else:
                 nx, ny = 1.0, 0.0
-            if prm[P_POLE_PAPER] != 0.0:
+            if paper:
                 # paper eqs. 12–14 as printed: v_n = n(n·v), v_t = v − v_n, v ← k v_n + β v_t
                 # (while approaching; paper-notes: then projected back to the surface)
                 vn = v[i, 0] * nx + v[i, 1] * ny
                 if vn < 0.0:
-                    kk, bb = prm[P_POLE_K], prm[P_POLE_BETA]
                     tx, ty, tz = v[i, 0] - vn * nx, v[i, 1] - vn * ny, v[i, 2]
                     v[i, 0] = kk * vn * nx + bb * tx
                     v[i, 1] = kk * vn * ny + bb * ty
                     v[i, 2] = bb * tz
             else:
-                contact_response(x, v, x0, v0, h, i, nx, ny, 0.0, e, mus, muk, vth)
+                contact_response_at(x, v, i, x0x, x0y, x0z, v0x, v0y, v0z, h, nx, ny, 0.0, e, mus, muk, vth)
             ox = x[i, 0] - ax                          # what is still inside: onto the surface
             oy = x[i, 1] - ay
             dist = math.sqrt(ox * ox + oy * oy)
@@ -381,15 +417,10 @@ def apply_colliders(x, v, x0, v0, h, inv_mass, prm, flg):
                     nx, ny = ox / dist, oy / dist
                 x[i, 0] = ax + eps * nx
                 x[i, 1] = ay + eps * ny
-    if flg[F_FLOOR] != 0:
-        z0 = prm[P_FLOOR_Z]
-        e, mus, muk, vth = prm[P_FLOOR_E], prm[P_FLOOR_MUS], prm[P_FLOOR_MUK], prm[P_FLOOR_VTH]
-        for i in range(n):
-            if inv_mass[i] == 0.0 or x[i, 2] >= z0:
-                continue
-            contact_response(x, v, x0, v0, h, i, 0.0, 0.0, 1.0, e, mus, muk, vth)
-            if x[i, 2] < z0:
-                x[i, 2] = z0
+    if floor_ and not x[i, 2] >= z0:
+        contact_response_at(x, v, i, x0x, x0y, x0z, v0x, v0y, v0z, h, 0.0, 0.0, 1.0, fe, fmus, fmuk, fvth)
+        if x[i, 2] < z0:
+            x[i, 2] = z0
 
 
 @njit(cache=True, nogil=True)
@@ -473,8 +504,9 @@ def step_explicit(method, n_steps, n_sub, h, xv, cst, X, mm, m_idx, m_par, b_idx
     (:func:`surface_forces`); ct_v, ct_q, flist the contact's vertex, quadrature and
     candidate-face arrays. ``prm[P_FOUT:P_FOUT+3]`` receives the probe force averaged over the
     last step's substeps (N). ``scratch`` is (8,N,3) work space: RK4 stages in rows 0–5 (rows 0
-    and 1, x₀ and v₀, hold the state at the substep start for every method: the colliders read
-    them), forces in row 6, and with ``flg[F_SLOW]`` the slow forces (bending, aero) of the
+    and 1, x₀ and v₀, hold the state at the substep start for forward Euler and RK4: the colliders
+    read them; symplectic Euler applies each particle's colliders inside its update, x₀ and v₀ in
+    registers), forces in row 6, and with ``flg[F_SLOW]`` the slow forces (bending, aero) of the
     step's start in row 7, added to every substep's forces (multirate: the springs that need the
     substeps are stepped with them, the slow forces at dt; Tuckerman, Berne & Martyna 1992). Few, packed arguments keep the call overhead low (numba unboxes each
     array argument on every call). Each substep: forces, the integrator's update, colliders,
@@ -490,10 +522,22 @@ def step_explicit(method, n_steps, n_sub, h, xv, cst, X, mm, m_idx, m_par, b_idx
     slow = flg[F_SLOW] != 0
     fs = scratch[7]
     colliders = flg[F_POLE] != 0 or flg[F_FLOOR] != 0
-    # nothing moves x after the symplectic update (no collider, probe off): the state check of
-    # :func:`check_state` is done inside the last substep's update loop, one pass less per step
+    cp = collider_params(prm, flg)
+    # nothing moves x after the symplectic update and nothing reads the displacement (no collider,
+    # probe off): the state check of :func:`check_state` is done once per call, inside the last
+    # substep's update loop of its last step (one pass less per step). A divergence is then found
+    # at the end of the call instead of the step it began, and the body is restored exactly as
+    # before: Simulation.step ends a call at every snapshot (≤ SNAPSHOT_EVERY steps), a snapshot is
+    # kept only after its call's check passed, and a non-finite state stays non-finite (NaN and Inf
+    # propagate through the forces and the update: fastmath keeps no finite-math assumption) while
+    # a body ten sizes away does not come back within a call; P_DISP holds the call's last state,
+    # which is all the probe's broad phase reads. A 1 kHz node calls one step at a time: every step
+    # is checked there.
     fused = method == M_SYMPLECTIC and not colliders and flg[F_PROBE] == 0
     d2max = prm[P_DMAX] * prm[P_DMAX]
+    probe = flg[F_PROBE] != 0
+    if not probe and n_steps > 0:                # the proxy's state without a probe, once per call
+        contact_pass(x, v, X, inv_mass, faces, ct_v, ct_q, flist, cst, prm, flg, h)
     x0c = scratch[0]
     v0c = scratch[1]
     for s in range(n_steps):
@@ -506,21 +550,44 @@ def step_explicit(method, n_steps, n_sub, h, xv, cst, X, mm, m_idx, m_par, b_idx
             surface_forces(x, v, fs, b_idx, b_w, aero, faces, prm, flg)
         for sub in range(n_sub):
             prm[P_TIME] = (prm[P_STEP] + s) * (n_sub * h) + sub * h
-            if colliders and method != M_RK4:        # state at the substep start, for the colliders
-                for i in range(n):
+            if colliders and method == M_FORWARD:    # state at the substep start, for the colliders
+                for i in range(n):                   # (symplectic keeps it in registers, RK4 in rows 0–1)
                     for k in range(3):
                         x0c[i, k] = x[i, k]
                         v0c[i, k] = v[i, k]
             if method == M_SYMPLECTIC:               # paper eqs. 9–11: v += a h; x += v_new h
                 total_forces(x, v, f, X, mass, m_idx, m_par, b_idx, b_w, aero, faces, prm, flg)
-                if slow:
-                    f += fs
-                if fused and sub == n_sub - 1:
+                if colliders:
+                    # one pass: v ← v + h m⁻¹ (f + f_slow); x ← x + h v; then each free particle's
+                    # colliders (:func:`collide_particle`), its substep start held in registers
+                    for i in range(n):
+                        him = h * inv_mass[i]
+                        x0x, x0y, x0z = x[i, 0], x[i, 1], x[i, 2]
+                        v0x, v0y, v0z = v[i, 0], v[i, 1], v[i, 2]
+                        if slow:
+                            vx = v0x + him * (f[i, 0] + fs[i, 0])
+                            vy = v0y + him * (f[i, 1] + fs[i, 1])
+                            vz = v0z + him * (f[i, 2] + fs[i, 2])
+                        else:
+                            vx = v0x + him * f[i, 0]
+                            vy = v0y + him * f[i, 1]
+                            vz = v0z + him * f[i, 2]
+                        v[i, 0] = vx
+                        v[i, 1] = vy
+                        v[i, 2] = vz
+                        x[i, 0] = x0x + h * vx
+                        x[i, 1] = x0y + h * vy
+                        x[i, 2] = x0z + h * vz
+                        if inv_mass[i] != 0.0:
+                            collide_particle(x, v, i, x0x, x0y, x0z, v0x, v0y, v0z, h, cp)
+                elif fused and sub == n_sub - 1 and s == n_steps - 1:
+                    # the update with the state check of the call's last step (see above)
                     for i in range(n):
                         him = h * inv_mass[i]
                         d2 = 0.0
                         for k in range(3):
-                            vk = v[i, k] + him * f[i, k]
+                            fk = f[i, k] + fs[i, k] if slow else f[i, k]
+                            vk = v[i, k] + him * fk
                             v[i, k] = vk
                             xk = x[i, k] + h * vk
                             x[i, k] = xk
@@ -537,7 +604,8 @@ def step_explicit(method, n_steps, n_sub, h, xv, cst, X, mm, m_idx, m_par, b_idx
                     for i in range(n):
                         him = h * inv_mass[i]
                         for k in range(3):
-                            vk = v[i, k] + him * f[i, k]
+                            fk = f[i, k] + fs[i, k] if slow else f[i, k]
+                            vk = v[i, k] + him * fk
                             v[i, k] = vk
                             x[i, k] += h * vk
             elif method == M_FORWARD:                # x += v_old h; v += a h
@@ -583,16 +651,19 @@ def step_explicit(method, n_steps, n_sub, h, xv, cst, X, mm, m_idx, m_par, b_idx
                         x[i, k] = x0[i, k] + h / 6.0 * kx[i, k]
                         v[i, k] = v0[i, k] + h / 6.0 * kv[i, k]
             if colliders:
-                apply_colliders(x, v, x0c, v0c, h, inv_mass, prm, flg)
+                if method != M_SYMPLECTIC:           # (symplectic: in its update loop)
+                    apply_colliders(x, v, x0c, v0c, h, inv_mass, prm, flg)
                 pole_edges(x, v, m_idx, inv_mass, prm, flg)
-            px, py, pz = contact_pass(x, v, X, inv_mass, faces, ct_v, ct_q, flist, cst, prm, flg, h)
-            ax += px
-            ay += py
-            az += pz
+            if probe:
+                px, py, pz = contact_pass(x, v, X, inv_mass, faces, ct_v, ct_q, flist, cst, prm, flg, h)
+                ax += px
+                ay += py
+                az += pz
         if fused:
-            if st != S_OK:
-                return st, s
-            prm[P_DISP] = math.sqrt(big)
+            if s == n_steps - 1:
+                if st != S_OK:
+                    return st, s
+                prm[P_DISP] = math.sqrt(big)
         else:
             st = check_state(x, X, prm[P_DMAX], prm)
             if st != S_OK:

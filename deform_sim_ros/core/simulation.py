@@ -626,7 +626,10 @@ class Simulation:
         Every ``SNAPSHOT_EVERY`` steps the state is verified (:mod:`.guard`: finite, bounded, and
         its energy within what the work done on the body explains) and kept as the snapshot to
         return to. Raises :class:`SimulationDiverged` when positions become non-finite or leave
-        ten body sizes, or a state fails that budget; the body has then been restored
+        ten body sizes, or a state fails that budget (a scene with no collider stepped by symplectic
+        Euler with the probe off is checked at the end of each kernel call, i.e. up to
+        ``SNAPSHOT_EVERY`` − 1 steps late, always before its snapshot, :func:`.kernels.step_explicit`;
+        otherwise every step); the body has then been restored
         (:meth:`_restore`: the last verified snapshot, or rest after repeated divergences, the
         proxy letting go of its press over ``contact.reacquire_time``) and can be stepped on.
         With :attr:`adaptive_bound`, every :attr:`adapt_every` steps the stiffest mode is re-estimated
