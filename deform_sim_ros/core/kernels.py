@@ -536,6 +536,10 @@ def step_explicit(method, n_steps, n_sub, h, xv, cst, X, mm, m_idx, m_par, b_idx
     fused = method == M_SYMPLECTIC and not colliders and flg[F_PROBE] == 0
     d2max = prm[P_DMAX] * prm[P_DMAX]
     probe = flg[F_PROBE] != 0
+    # prm[P_TIME] is read by the aero load only: set every substep where it is evaluated every
+    # substep, else once per step (the slow forces set it at the step's start) to the value the
+    # last substep would leave (the same numbers: a keyframe's prm does not change)
+    substep_clock = flg[F_AERO] != 0 and not slow
     if not probe and n_steps > 0:                # the proxy's state without a probe, once per call
         contact_pass(x, v, X, inv_mass, faces, ct_v, ct_q, flist, cst, prm, flg, h)
     x0c = scratch[0]
@@ -549,7 +553,8 @@ def step_explicit(method, n_steps, n_sub, h, xv, cst, X, mm, m_idx, m_par, b_idx
             fs[:, :] = 0.0
             surface_forces(x, v, fs, b_idx, b_w, aero, faces, prm, flg)
         for sub in range(n_sub):
-            prm[P_TIME] = (prm[P_STEP] + s) * (n_sub * h) + sub * h
+            if substep_clock:
+                prm[P_TIME] = (prm[P_STEP] + s) * (n_sub * h) + sub * h
             if colliders and method == M_FORWARD:    # state at the substep start, for the colliders
                 for i in range(n):                   # (symplectic keeps it in registers, RK4 in rows 0–1)
                     for k in range(3):
@@ -659,6 +664,8 @@ def step_explicit(method, n_steps, n_sub, h, xv, cst, X, mm, m_idx, m_par, b_idx
                 ax += px
                 ay += py
                 az += pz
+        if not substep_clock:                        # the clock as the last substep leaves it
+            prm[P_TIME] = (prm[P_STEP] + s) * (n_sub * h) + (n_sub - 1) * h
         if fused:
             if s == n_steps - 1:
                 if st != S_OK:
