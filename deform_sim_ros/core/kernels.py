@@ -536,6 +536,7 @@ def step_explicit(method, n_steps, n_sub, h, xv, cst, X, mm, m_idx, m_par, b_idx
     fused = method == M_SYMPLECTIC and not colliders and flg[F_PROBE] == 0
     d2max = prm[P_DMAX] * prm[P_DMAX]
     probe = flg[F_PROBE] != 0
+    springs = flg[F_MODEL] == MODEL_SPRINGS
     # prm[P_TIME] is read by the aero load only: set every substep where it is evaluated every
     # substep, else once per step (the slow forces set it at the step's start) to the value the
     # last substep would leave (the same numbers: a keyframe's prm does not change)
@@ -561,7 +562,15 @@ def step_explicit(method, n_steps, n_sub, h, xv, cst, X, mm, m_idx, m_par, b_idx
                         x0c[i, k] = x[i, k]
                         v0c[i, k] = v[i, k]
             if method == M_SYMPLECTIC:               # paper eqs. 9–11: v += a h; x += v_new h
-                total_forces(x, v, f, X, mass, m_idx, m_par, b_idx, b_w, aero, faces, prm, flg)
+                # total_forces' components called from here (the same calls in the same order):
+                # each call level passes every array again, measured 4 % of the flag's step
+                point_forces(x, v, f, mass, prm, flg)
+                if springs:
+                    spring_forces(x, v, f, m_idx, m_par)
+                else:
+                    elastic_forces(x, f, X, m_idx, m_par, prm, flg)
+                if not slow:
+                    surface_forces(x, v, f, b_idx, b_w, aero, faces, prm, flg)
                 if colliders:
                     # one pass: v ← v + h m⁻¹ (f + f_slow); x ← x + h v; then each free particle's
                     # colliders (:func:`collide_particle`), its substep start held in registers
