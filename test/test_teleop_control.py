@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from test_passivity import ALPHA_MAX, DT, delayed_wall
 
-from deform_sim_ros.ros.local_model import MediatedContactModel
+from deform_sim_ros.ros.local_model import MediatedContactModel, surface_prior
 from deform_sim_ros.ros.passivity import (CONTROLLERS, EnergyFollowingController, PassivityController,
                                           make_controller)
 
@@ -114,6 +114,70 @@ def test_a_stale_or_broken_mediated_model_renders_zero():
         MediatedContactModel(df_max=0.0)
 
 
+def on_sphere(angle, depth, radius=R):
+    """A tool centre at polar ``angle`` (x–z plane), ``depth`` inside the sphere of tool centres."""
+    return (radius - depth) * np.array([math.sin(angle), 0.0, math.cos(angle)])
+
+
+def test_the_prior_renders_the_first_touch_before_any_surface_update():
+    """The rest surface known before contact (deformable/scene): the first touch anywhere on it is
+    felt at once with the prior's law, along the sphere's normal, once the simulation answers."""
+    m = MediatedContactModel(prior_stiffness=6000.0, stale_s=0.5)
+    assert m.set_prior((0.0, 0.0, 0.0), R)
+    x = on_sphere(0.4, 4e-3)
+    assert np.linalg.norm(m.render(0.0, x)) == 0.0                  # the simulation not heard yet
+    m.alive(0.0)                                                    # a wrench: sim_node is there
+    f = m.render(0.01, x)
+    assert np.linalg.norm(f) == pytest.approx(6000.0 * 4e-3 ** 1.5, rel=1e-9)
+    assert float(f @ x) / (np.linalg.norm(f) * np.linalg.norm(x)) == pytest.approx(1.0)
+    assert np.linalg.norm(m.render(0.02, on_sphere(0.4, -1e-3))) == 0.0     # outside: nothing
+    assert np.linalg.norm(m.render(0.6, x)) == 0.0                  # silent for stale_s: zero
+
+
+def test_updates_correct_a_wrong_prior_without_a_step():
+    """A prior 2 mm too large and half as stiff, the device held 3 mm inside the true surface:
+    the updates drift the model to the truth by at most df_max per update, and re-expressing the
+    sphere where the update is never moves the force by itself."""
+    m = MediatedContactModel(prior_stiffness=3000.0, df_max=0.05)
+    m.set_prior((0.0, 0.0, 0.0), R + 2e-3)
+    x = on_sphere(0.3, 3e-3)
+    m.alive(0.0)
+    forces = [np.linalg.norm(m.render(0.0, x))]
+    assert forces[0] == pytest.approx(3000.0 * 5e-3 ** 1.5)
+    for i in range(1, 800):
+        sphere_update(m, i * 1e-3, 0.3, 3e-3)
+        forces.append(np.linalg.norm(m.render(i * 1e-3, x)))
+    assert np.abs(np.diff(forces)).max() <= 0.05 + 1e-9
+    assert forces[-1] == pytest.approx(6000.0 * 3e-3 ** 1.5, rel=0.02)
+    assert m.depth_normal(x)[0] == pytest.approx(3e-3, abs=5e-5)   # the surface moved to where it is
+
+
+def test_a_prior_arriving_with_the_tool_inside_starts_through_it():
+    m = MediatedContactModel(df_max=0.05)
+    x = on_sphere(0.0, 5e-3)
+    m.alive(0.0)
+    m.render(0.0, x)                                                # the device is 5 mm in already
+    assert m.set_prior((0.0, 0.0, 0.0), R)
+    f = [np.linalg.norm(m.render(0.0, x))]
+    for i in range(1, 400):
+        sphere_update(m, i * 1e-3, 0.0, 5e-3)
+        f.append(np.linalg.norm(m.render(i * 1e-3, x)))
+    assert f[0] == pytest.approx(0.0, abs=1e-12) and np.abs(np.diff(f)).max() <= 0.05 + 1e-9
+    assert f[-1] == pytest.approx(6000.0 * 5e-3 ** 1.5, rel=0.02)
+
+
+def test_a_prior_is_taken_only_before_the_first_surface_and_only_from_a_sphere():
+    from deform_sim_ros.core.scene import load_scene
+    m = MediatedContactModel()
+    sphere_update(m, 0.0, 0.0, -2e-3)
+    assert not m.set_prior((0.0, 0.0, 0.0), R) and m.prior is None
+    assert not MediatedContactModel().set_prior((0.0, 0.0, math.nan), R)
+    c, rho = surface_prior(load_scene("sphere_fem"))
+    assert c == (0.0, 0.0, 0.0) and rho == pytest.approx(0.11)
+    assert surface_prior(load_scene("sphere_fem"), probe_radius=0.02)[1] == pytest.approx(0.12)
+    assert surface_prior(load_scene("flag")) is None                # a cloth: no rest surface to press
+
+
 # ------------------------------------------------------------------ the bench's loop
 def test_the_shipped_loop_feels_clean_on_sphere_fem_and_tdpa_chatters_through_a_delay():
     """One 4 s press on sphere_fem through the ROS-free loop (scripts/bench_teleop.py's parts):
@@ -137,3 +201,28 @@ def test_the_shipped_loop_feels_clean_on_sphere_fem_and_tdpa_chatters_through_a_
     assert stable(f) and f.ripple_rel <= 0.03 and f.max_step_n <= 0.1 and f.transparency_rel <= 0.10
     assert f.pop_through_s == 0.0 and f.hold_s > 0.5
     assert feel["tdpa"].max_step_n > 0.5
+
+
+def test_the_first_touch_at_200_ms_does_not_pop_through():
+    """The shipped layout through a 200 ms link (jitter 20 %, loss 1 %): the stroke's first touch
+    comes 0.37 s after the device starts, before the simulation's first surface report can have
+    come back (2 × 200 ms); with the rest surface known beforehand it is felt at once — no time
+    > 2 mm inside with < 10 % of the force — and without it, the tool goes in with no force."""
+    from deform_sim_ros.bench.feel import trace_feel
+    from deform_sim_ros.bench.teleop_loop import LoopConfig, run_loop
+    from deform_sim_ros.core.simulation import Simulation
+
+    curves = [(0.0, np.array([0.0, 1e-3, 2e-3, 3e-3, 4e-3, 6e-3]),
+               np.array([0.0, 0.195, 0.549, 1.007, 1.547, 2.828]))]
+    sim = Simulation("sphere_fem")
+    pop = {}
+    for prior in (True, False):
+        cfg = LoopConfig(controller="tdpa_er", network_at="sim", delay_ms=200.0, motion="stroke", seconds=1.2,
+                         mediated_prior=prior)
+        out = run_loop(cfg, sim=sim)
+        m = out["motion"]
+        f = trace_feel(out["trace"], out["columns"], m.center, m.radius, m.probe_radius, curves, f_max=3.3)
+        pop[prior] = f.pop_through_s
+        if prior:
+            assert f.contact_s > 0.5 and f.max_step_n <= 0.1 and f.energy_min_j >= -5e-3
+    assert pop[True] == 0.0 and pop[False] > 0.05

@@ -15,7 +15,9 @@ virtual_device | channel | probe_node, sim_node):
 
 With ``network_at="sim"`` the delay lines sit between probe_node and the simulation instead
 (probe pose out, local model back): probe_node renders the local model at every device pose
-beside the device (model-mediated teleoperation, Mitra & Niemeyer 2008).
+beside the device (model-mediated teleoperation, Mitra & Niemeyer 2008), which knows the body's
+rest surface before the first touch (``mediated_prior``: the scene, as probe_node has it from
+sim_node's transient-local ``deformable/scene`` before the session moves).
 
 At zero delay the device feels the force for its pose one tick later, as in the ROS graph
 (where the feedback arrives ~0.3 ms after the pose and is used at the next tick). What this loop
@@ -32,10 +34,11 @@ import numpy as np
 from ..core.haptic_device import DeviceParams, HandDevice
 from ..ros.delay_line import DelayLine
 from ..ros.feedback import ForceShaper
-from ..ros.local_model import LocalContactModel, MediatedContactModel
+from ..ros.local_model import LocalContactModel, MediatedContactModel, surface_prior
 from ..ros.passivity import make_controller
 from ..ros.trajectories import Motion
 
+GATE_MAX_S = 10.0
 TRACE_COLUMNS = ("t", "target_x", "target_y", "target_z", "x", "y", "z", "vx", "vy", "vz",
                  "fb_x", "fb_y", "fb_z", "f_x", "f_y", "f_z", "energy_j", "alpha_n_s_per_m")
 
@@ -62,6 +65,8 @@ class LoopConfig:
     controller_args: dict = field(default_factory=dict)   # extra keywords of make_controller
     mediated: bool = True                   # network at the sim: probe_node renders MediatedContactModel
     mediated_exponent: float = 1.5
+    gate: bool = True                       # the device waits for its first feedback (ros/loop_gate.py)
+    mediated_prior: bool = True             # ... knowing the body's rest surface before contact (deformable/scene)
 
 
 def _sphere_of(scene):
@@ -94,6 +99,9 @@ def run_loop(cfg: LoopConfig, sim=None) -> dict:
                           damping_n_s_per_m=cfg.device.viscous_n_s_per_m, **cfg.controller_args)
     if cfg.network_at == "sim" and cfg.mediated:
         model = MediatedContactModel(exponent=cfg.mediated_exponent)
+        prior = surface_prior(scene) if cfg.mediated_prior else None
+        if prior is not None:                       # probe_node has it from deformable/scene before it moves
+            model.set_prior(*prior)
     else:
         model = LocalContactModel(k_max=cfg.local_model_max_stiffness, stale_s=cfg.stale_timeout_s)
     shaper = ForceShaper(1.0, cfg.max_force_n, cfg.max_force_rate_n_per_s)
@@ -103,15 +111,28 @@ def run_loop(cfg: LoopConfig, sim=None) -> dict:
     tr = np.empty((n, len(TRACE_COLUMNS)))
     sent = relayed = 0
     vmax = float(scene.contact.max_speed)
+    t0 = 0.0
+    if cfg.gate:                                    # goal 1: the device moves once the loop is closed
+        for kw in range(1, int(round(GATE_MAX_S / h)) + 1):
+            t0 = kw * h
+            sim.step(n_sub)                         # the simulation runs, no probe applied yet
+            back.offer(t0, None)                    # its wrench (at the device: probe_node's zero for it)
+            if back.due(t0 + 0.5 * h):
+                if cfg.network_at == "sim":
+                    model.alive(t0)                 # probe_node beside the device hears the simulation
+                break
+        else:
+            raise RuntimeError(f"the loop did not close within {GATE_MAX_S} s")
     for k in range(n):
-        t = (k + 1) * h
-        xt = motion.device(t)
-        vt = (xt - motion.device(t - h)) / h
+        tm = (k + 1) * h                            # the device's own clock (its trace's t)
+        t = t0 + tm                                 # the session's clock
+        xt = motion.device(tm)
+        vt = (xt - motion.device(tm - h)) / h
         f_in = fb if t - fb_t <= cfg.feedback_timeout_s else np.zeros(3)
         v0 = dev.v.copy()
         f = ctl.step(f_in, v0)
         x = dev.step(h, xt, f, vt)
-        tr[k] = (t, *xt, *x, *dev.v, *f_in, *f, ctl.energy, ctl.alpha)
+        tr[k] = (tm, *xt, *x, *dev.v, *f_in, *f, ctl.energy, ctl.alpha)
         sent += 1
         if cfg.network_at == "device":
             fwd.offer(t, x.copy())
@@ -121,7 +142,8 @@ def run_loop(cfg: LoopConfig, sim=None) -> dict:
                 back.offer(t, np.array(shaper.shape(fw, t)))
                 probe = p
             for f_new in back.due(t + 0.5 * h):
-                fb, fb_t = f_new, t
+                if f_new is not None:               # (a zero of the gate: the device has feedback already)
+                    fb, fb_t = f_new, t
         else:                                        # probe_node beside the device
             relayed += 1
             fw = model.render(t, x)
@@ -133,14 +155,17 @@ def run_loop(cfg: LoopConfig, sim=None) -> dict:
             sim.set_probe(probe)
         sim.step(n_sub)
         active, nrm, depth, force = sim.contact_info()
-        upd = (t, active, nrm, depth, force, None if probe is None else probe.copy())
-        if upd[5] is None:
-            continue
         if cfg.network_at == "device":
-            model.update(t, active, nrm, depth, force, upd[5], v_max=vmax)
+            if probe is not None:
+                model.update(t, active, nrm, depth, force, probe.copy(), v_max=vmax)
         else:
-            back.offer(t, upd)
+            # before its first probe the simulation sends wrenches only (sim_node publishes
+            # probe/local_model once a probe is applied): they keep the mediated model current
+            back.offer(t, None if probe is None else (t, active, nrm, depth, force, probe.copy()))
             for u in back.due(t + 0.5 * h):
-                model.update(t, u[1], u[2], u[3], u[4], u[5], v_max=vmax)
+                if u is None:
+                    model.alive(t)
+                else:
+                    model.update(t, u[1], u[2], u[3], u[4], u[5], v_max=vmax)
     return {"trace": tr, "columns": TRACE_COLUMNS, "controller": ctl, "sent": sent, "relayed": relayed,
             "motion": motion}

@@ -178,6 +178,35 @@ class MediatedContactModel:
     (it is the model's). What energy the drift can still inject is bounded by the device's
     controller (ros/passivity.py). An update older than ``stale_s`` (none arriving) renders
     zero; a non-finite update is ignored.
+
+    **The geometry before contact** (:meth:`set_prior`; Mitra & Niemeyer's operator-side model
+    is known *before* the first touch). The simulation reports a surface only once the tool is
+    within its radius of the body's box, and that report reaches the operator a round trip T
+    after the pose: a device moving at v toward the body is v·T inside (8 mm for the stroke at
+    2 × 200 ms) before a model built from updates alone knows the surface. The rest surface of
+    the body is known before the session moves (sim_node's transient-local ``deformable/scene``
+    carries the scene; :func:`surface_prior` turns it into the rest surface of tool centres as a
+    sphere: centre C_p, radius ρ_p = R + r, R the body's, r the tool's). Set before the first
+    surface update, it *is* the model's first value,
+
+        (q, n, κ, K) = (C_p + ρ_p ẑ, ẑ, 1/ρ_p, ``prior_stiffness``),    ρ estimate := ρ_p,
+
+    so the first touch is rendered at once, δ(x) = ρ_p − |x − C_p|, F = K δ^p n(x), and the
+    updates only correct it, by the passive blend above. A sphere has no preferred (q, n): before
+    each blend the current sphere is re-expressed at its point nearest the update's q_u,
+
+        u = (q_u − C)/|q_u − C|,   (q, n) ← (C + ρ u, u),   C = q − ρ n
+        (the same sphere: δ(x), F(x) unchanged everywhere),
+
+    so that the blend towards (q_u, n_u) compares the two surfaces where the update is, moving
+    the sphere radially there, instead of swinging its centre (blending distant normals on one
+    sphere moves C by up to ρ(1 − |m|), m = (1 − w) n + w n_u) or dragging it tangentially (a
+    contact point that lags along the surface). The first surface update after the prior (no
+    Δt yet) has w = 0.
+    A prior set while the device is already inside it starts through the device (C_p moved by
+    δ(x) along −n(x)) and drifts to the reported surface as the updates arrive: never a step.
+    A prior that arrives after the first surface update is not used (the updates already hold
+    the geometry).
     """
 
     def __init__(self, exponent: float = 1.5, tau: float = 0.03, stale_s: float = 0.5,
@@ -203,6 +232,39 @@ class MediatedContactModel:
         self._t_upd = None
         self._x_last = None               # the device's last rendered position
         self.x0 = (0.0, 0.0, 0.0)
+        self.prior = None                 # (C_p, ρ_p) of set_prior, if it was taken
+        self._surface_updates = 0         # updates that carried a surface
+
+    def set_prior(self, center, radius: float) -> bool:
+        """The rest surface of tool centres before contact: a sphere of centre ``center`` (3,) m
+        and radius ``radius`` m (:func:`surface_prior`; class docstring). Taken only before the
+        first surface update (False otherwise, or for a non-finite or non-positive sphere)."""
+        c = (float(center[0]), float(center[1]), float(center[2]))
+        rho = float(radius)
+        if not (all(math.isfinite(v) for v in c) and math.isfinite(rho) and rho > 0) or self._surface_updates:
+            return False
+        n = (0.0, 0.0, 1.0)
+        if self._x_last is not None:              # express it at the device's direction (any n is the same sphere)
+            dx = (self._x_last[0] - c[0], self._x_last[1] - c[1], self._x_last[2] - c[2])
+            r = math.sqrt(dx[0] * dx[0] + dx[1] * dx[1] + dx[2] * dx[2])
+            if r > 0:
+                n = (dx[0] / r, dx[1] / r, dx[2] / r)
+                if r < rho:                       # already inside: the sphere starts through the device
+                    c = (c[0] - (rho - r) * n[0], c[1] - (rho - r) * n[1], c[2] - (rho - r) * n[2])
+        self._p = ((c[0] + rho * n[0], c[1] + rho * n[1], c[2] + rho * n[2]), n, 1.0 / rho, self._p[3])
+        self._rho_est = rho
+        self.has_plane = True
+        self.prior = (c, rho)
+        return True
+
+    def alive(self, t: float) -> None:
+        """The simulation answers at ``t`` (s) without an update (a wrench: sim_node publishes
+        probe/local_model only once a probe is applied): the model stays current, so that a prior
+        renders from the device's first pose instead of a round trip later. Staleness (``stale_s``)
+        is measured from the last answer of either kind."""
+        t = float(t)
+        if math.isfinite(t) and t > self.t:
+            self.t = t
 
     def update(self, t: float, active: bool, normal, depth: float, force, device, v_max=None) -> None:
         """An update (same arguments as :meth:`LocalContactModel.update`; ``v_max`` unused).
@@ -232,6 +294,7 @@ class MediatedContactModel:
             self._last_qn = (q, n)
         fn = fx * n[0] + fy * n[1] + fz * n[2]
         k_new = fn / depth ** self.exponent if (active and depth >= self.depth_floor and fn > 0) else None
+        self._surface_updates += 1
         if not self.has_plane:
             self._p = (q, n, 0.0 if not math.isfinite(self._rho_est) else 1.0 / self._rho_est,
                        self._p[3] if k_new is None else k_new)
@@ -241,8 +304,17 @@ class MediatedContactModel:
                 if d0 > 0:
                     self._p = ((q[0] - d0 * n[0], q[1] - d0 * n[1], q[2] - d0 * n[2]),) + self._p[1:]
         else:
-            w = 1.0 - math.exp(-max(t - self._t_upd, 0.0) / self.tau)
+            w = 0.0 if self._t_upd is None else 1.0 - math.exp(-max(t - self._t_upd, 0.0) / self.tau)
             old = self._p
+            if old[2] > 0.0:                            # a sphere: re-expressed at its point nearest q
+                rho0 = 1.0 / old[2]
+                q0, n0 = old[0], old[1]
+                c0 = (q0[0] - rho0 * n0[0], q0[1] - rho0 * n0[1], q0[2] - rho0 * n0[2])
+                ux, uy, uz = q[0] - c0[0], q[1] - c0[1], q[2] - c0[2]
+                un = math.sqrt(ux * ux + uy * uy + uz * uz)
+                if un > 0.0:
+                    u = (ux / un, uy / un, uz / un)
+                    old = ((c0[0] + rho0 * u[0], c0[1] + rho0 * u[1], c0[2] + rho0 * u[2]), u, old[2], old[3])
             kap = 0.0 if not math.isfinite(self._rho_est) else 1.0 / self._rho_est
             new = self._blend(old, q, n, kap, k_new, w)
             if self._x_last is not None:
@@ -316,3 +388,40 @@ class MediatedContactModel:
         if t - self.t > self.stale_s or not self.has_plane or self._p[3] <= 0.0:
             return (0.0, 0.0, 0.0)
         return self._force(self._p, self._x_last)
+
+
+def surface_prior(scene, probe_radius: float | None = None, tolerance: float = 1e-3):
+    """The rest surface of tool centres of ``scene``'s body as a sphere ``(centre (3,), radius)``
+    (m, world), for :meth:`MediatedContactModel.set_prior`; None where it is not one.
+
+    An icosphere body (centre c, radius R; its vertices lie on that sphere, its faces at most
+    the sagitta inside it: 0.4 mm at level 3) gives (c, R + r), r the tool's radius
+    (``probe_radius``, else the scene's ``contact.probe_radius``). A mesh body is fitted by the
+    least-squares sphere through its vertices, |x|² = 2 c·x + (R² − |c|²) (linear in c and
+    R² − |c|²), and used only if every vertex is within ``tolerance`` of it. An open body (a
+    cloth, a grid) or a body without contact has none: its first touch is learned from the
+    updates."""
+    body = scene.body
+    if scene.contact is None:
+        return None
+    r = float(probe_radius) if probe_radius else float(scene.contact.probe_radius)
+    if body.shape == "icosphere":
+        return tuple(float(v) for v in body.center), float(body.radius) + r
+    if body.shape != "mesh":
+        return None
+    from ..core.mesh_io import load_mesh
+    try:
+        X, _F = load_mesh(body.mesh, body.scale, body.translate, field="body.path")
+    except Exception:  # noqa: BLE001 - no file here: no prior (the updates still teach the model)
+        return None
+    X = np.asarray(X, dtype=float)
+    A = np.hstack([2.0 * X, np.ones((len(X), 1))])
+    sol, *_ = np.linalg.lstsq(A, np.sum(X * X, axis=1), rcond=None)
+    c = sol[:3]
+    radius_sq = float(sol[3] + c @ c)
+    if not radius_sq > 0:
+        return None
+    radius = math.sqrt(radius_sq)
+    if float(np.max(np.abs(np.linalg.norm(X - c, axis=1) - radius))) > tolerance:
+        return None
+    return tuple(float(v) for v in c), radius + r
