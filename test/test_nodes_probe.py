@@ -421,3 +421,45 @@ def test_the_local_model_renders_the_force_for_every_pose_at_once_and_converges_
     v = rig.diag_values()
     assert v["feedback_source"] == "local_model" and int(v["rendered_feedback"]) > 0, v
     _stop_cleanly(p)
+
+
+def test_the_mediated_model_feels_the_first_touch_from_the_scene_before_any_local_model(launch, graph):
+    """Model-mediated, beside the device (docs/teleop.md): sim_node's transient-local
+    deformable/scene (played by the test: sphere_fem's document) gives probe_node the body's
+    rest surface; with the simulation answering only with wrenches (no probe/local_model yet: a
+    round trip after the first pose over a delayed link), a pose 4 mm inside the sphere of tool
+    centres already gets the prior's K·δ^1.5 along the normal, and one outside gets zero."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
+
+    from deform_sim_ros.bag.session import scene_document
+    from deform_sim_ros.core.scene import CONFIG_DIR
+
+    p = launch("probe_node", params={"local_model_type": "mediated", "max_speed_mps": 50.0, "max_force_rate_n_per_s": 1.0e6,
+                                     "reacquire_force_rate_n_per_s": 1.0e6, "max_force_n": 10.0})
+    scene_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    scene_pub = graph.publisher("/deformable/scene", String, scene_qos)
+    text = (CONFIG_DIR / "sphere_fem.yaml").read_text()
+    scene_pub.publish(String(data=scene_document("sphere_fem", "config/sphere_fem.yaml", text, {},
+                                                 {"world_frame": "world", "probe_radius_m": 0.0})))
+    rig = Rig(graph)
+    rig.connected(p)
+    p.wait_for_log("mediated model: rest surface", 60)
+    cases = {0.106: 6000.0 * 0.004 ** 1.5, 0.112: 0.0}          # 4 mm inside; 2 mm outside
+    n0 = len(rig.fb)
+    rig.stream(2.0, pose_fn=lambda i: (0.0, 0.0, list(cases)[(i // 100) % 2]), force_fn=lambda i: (0.0, 0.0, 0.0))
+    time.sleep(0.2)
+    fb = graph.snapshot(rig.fb)[n0:]
+    stamps = {m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec: m for _, m in fb}
+    seen = {}
+    for s, m in stamps.items():
+        if s in rig.sent:
+            seen.setdefault(rig.sent[s][2], []).append((m.wrench.force.x, m.wrench.force.y, m.wrench.force.z))
+    for z, fz in cases.items():
+        got = np.array(seen[z][20:])                          # after the first poses' re-acquisition
+        assert len(got) > 10 and np.allclose(got, (0.0, 0.0, fz), atol=1e-6), (z, fz, got[:5])
+    v = rig.diag_values()
+    assert v["feedback_source"] == "local_model" and "sphere" in v["mediated_prior"], v
+    assert int(v["local_models_received"]) == 0, v
+    _stop_cleanly(p)

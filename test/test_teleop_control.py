@@ -178,6 +178,18 @@ def test_a_prior_is_taken_only_before_the_first_surface_and_only_from_a_sphere()
     assert surface_prior(load_scene("flag")) is None                # a cloth: no rest surface to press
 
 
+def test_a_cloth_contact_is_held_as_the_tracking_model_holds_it():
+    """An open body reports contact with no depth (n₀ the force's direction): the mediated model
+    holds F₀ (capped at f_max) while that contact lasts and renders zero once it ends."""
+    m = MediatedContactModel(f_max=50.0)
+    m.update(0.0, True, (0.0, 1.0, 0.0), 0.0, (0.0, 0.7, 0.0), (0.0, 0.1, 0.7))
+    assert tuple(m.render(0.001, (0.0, 0.3, 0.7))) == pytest.approx((0.0, 0.7, 0.0))
+    m.update(0.002, True, (0.0, 1.0, 0.0), 0.0, (0.0, 80.0, 0.0), (0.0, 0.1, 0.7))
+    assert tuple(m.render(0.003, (0.0, 0.1, 0.7))) == pytest.approx((0.0, 50.0, 0.0))
+    m.update(0.004, False, (0.0, 0.0, 0.0), 0.0, (0.0, 0.0, 0.0), (0.0, 0.2, 0.7))
+    assert tuple(m.render(0.005, (0.0, 0.1, 0.7))) == (0.0, 0.0, 0.0)
+
+
 # ------------------------------------------------------------------ the bench's loop
 def test_the_shipped_loop_feels_clean_on_sphere_fem_and_tdpa_chatters_through_a_delay():
     """One 4 s press on sphere_fem through the ROS-free loop (scripts/bench_teleop.py's parts):

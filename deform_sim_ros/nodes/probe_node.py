@@ -54,10 +54,14 @@ is published at once, stamped with the operator pose's stamp: the force for the 
 has now, one hop after it, at the device's rate whatever the physics rate; at x = x₀ it is the
 simulation's force. With ``local_model`` false, or while no local model arrives (a sim_node with
 ``publish_local_model`` false), f_d is published on every /probe/wrench instead, stamped with the
-wrench's stamp (the simulated time of the step). ``local_model_type: mediated`` renders the
-operator side's own contact model instead (MediatedContactModel: model-mediated
-teleoperation, for a probe_node beside the device with the network towards sim_node; late
-updates drift it, never step it; docs/teleop.md). A watchdog at
+wrench's stamp (the simulated time of the step). The model (``local_model_type``) is
+``mediated`` in the shipped configuration (docs/teleop.md): the operator side's own contact
+model (MediatedContactModel: model-mediated teleoperation, for a probe_node beside the device
+with the network towards sim_node; late updates drift it, never step it), which takes the body's
+rest surface from sim_node's transient-local ``deformable/scene`` (``mediated_prior_geometry``)
+so that the first touch is rendered before any local model has come back — while the simulation
+answers with wrenches; ``tracking`` extrapolates the simulation's force about its last pose
+(LocalContactModel, probe_node beside sim_node). A watchdog at
 ``watchdog_rate_hz`` publishes zero force while the input is stale: no operator pose for
 ``stale_timeout_s`` (the probe then holds where it is), no wrench for ``stale_timeout_s``, or
 the clutch is disengaged. Torque is always zero (3-DOF devices).
@@ -74,14 +78,14 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, Vector3, Wrench, WrenchStamped
 from rclpy.node import Node
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import SetBool
 
 from ..ros import cdr, device_io, qos
 from ..ros import params as P
 from ..ros.executor import EXECUTORS, main_exit
 from ..ros.feedback import ForceShaper
-from ..ros.local_model import LOCAL_MODEL_FIELDS, LocalContactModel, MediatedContactModel
+from ..ros.local_model import LOCAL_MODEL_FIELDS, LocalContactModel, MediatedContactModel, surface_prior
 from ..ros.pose_guard import JUMP, PoseGuard
 from ..ros.quiet_log import QuietLog
 from ..ros.reacquire import Reacquisition, device_step
@@ -159,14 +163,18 @@ SPEC = [
             low=0.5, high=3.0),
     P.Param("local_model_max_stiffness", 1.0e4, "bound of the local model's dF/dδ", "N/m",
             low=0.0, high=1.0e7, low_open=True),
-    P.Param("local_model_type", "tracking", "tracking: the simulation's force extrapolated about its last "
-            "pose (probe_node beside sim_node); mediated: the operator side's own contact model, updated "
-            "passively from late results (probe_node beside the device, the network towards sim_node: "
-            "model-mediated teleoperation, ros/local_model.py MediatedContactModel)",
+    P.Param("local_model_type", "tracking", "mediated (the shipped layout, docs/teleop.md): the operator "
+            "side's own contact model, updated passively from late results (probe_node beside the device, the "
+            "network towards sim_node: model-mediated teleoperation, ros/local_model.py MediatedContactModel); "
+            "tracking: the simulation's force extrapolated about its last pose (LocalContactModel)",
             choices=("tracking", "mediated"), read_only="the local model is built at start-up"),
     P.Param("mediated_prior_stiffness", 6000.0, "mediated model: stiffness K of F = K·δ^1.5 before the first "
             "contact update (sphere_fem: 6.1e3)", "N/m^1.5", low=0.0, high=1.0e9, low_open=True,
             read_only="the local model is built at start-up"),
+    P.Param("mediated_prior_geometry", True, "mediated model: take the body's rest surface from sim_node's "
+            "deformable/scene (transient local) before the first contact, so that the first touch is felt at "
+            "once over a delayed link (ros/local_model.py surface_prior)",
+            read_only="the subscription is made at start-up"),
     P.Param("watchdog_rate_hz", 200.0, "rate of the staleness check", "Hz", low=1.0, high=2000.0),
     P.Param("diagnostics_rate_hz", 1.0, "rate of /diagnostics", "Hz", low=0.01, high=100.0),
     P.Param("executor", "events", "rclpy executor", choices=EXECUTORS,
@@ -249,6 +257,9 @@ class ProbeNode(Node):
         self.create_subscription(WrenchStamped, "probe/wrench", self._on_wrench, qos.HAPTIC_SUB, raw=True)
         self.create_subscription(Float64MultiArray, "probe/local_model", self._on_local_model,
                                  qos.HAPTIC_SUB, raw=True)
+        self.prior_source = "none"
+        if isinstance(self.model, MediatedContactModel) and p.mediated_prior_geometry:
+            self.create_subscription(String, "deformable/scene", self._on_scene, qos.SCENE)
         self.create_service(SetBool, "~/clutch", self._on_clutch)
         self._watchdog = RateLoop(p.watchdog_rate_hz, self._watchdog_tick, "probe_watchdog",
                                   on_error=self._loop_error)
@@ -395,9 +406,53 @@ class ProbeNode(Node):
         return (float(x0[0]), float(x0[1]), float(x0[2]))
 
     def _rendering(self, now: float) -> bool:
-        """Feedback comes from the local model: asked for, and a local model is arriving."""
-        return (self.p.local_model and self._last_model_rx is not None
-                and now - self._last_model_rx <= self.p.stale_timeout_s)
+        """Feedback comes from the local model: asked for, and a local model is arriving — or,
+        before the first one, a mediated model with the body's rest surface while the simulation
+        answers with wrenches (sim_node publishes probe/local_model once a probe is applied, a
+        round trip after the device's first pose)."""
+        if not self.p.local_model:
+            return False
+        if self._last_model_rx is not None:
+            return now - self._last_model_rx <= self.p.stale_timeout_s
+        return (self._last_wrench_rx is not None and now - self._last_wrench_rx <= self.p.stale_timeout_s
+                and getattr(self.model, "prior", None) is not None)
+
+    def _on_scene(self, msg):
+        """deformable/scene: the scene the simulation runs; its rest surface becomes the mediated
+        model's geometry before contact (MediatedContactModel.set_prior), if it is a sphere and no
+        surface update has come first. One line says what was taken, or why not."""
+        from ..bag.session import parse_scene_document
+        from ..core.scene import scene_from_dict, yaml_load
+        log = self.get_logger()
+        try:
+            doc = parse_scene_document(msg.data)
+            path = doc.get("scene_path") or ""
+            from pathlib import Path
+            scene = scene_from_dict(yaml_load(doc["scene_yaml"]), source=path or None,
+                                    base=Path(path).parent if path else None)
+            node = doc.get("node") or {}
+            frame = node.get("world_frame", self.p.world_frame)
+            if frame != self.p.world_frame:
+                log.warning(f"deformable/scene: the simulation's frame {frame!r} is not world_frame "
+                            f"{self.p.world_frame!r}: no prior geometry for the mediated model")
+                return
+            prior = surface_prior(scene, probe_radius=float(node.get("probe_radius_m") or 0.0) or None)
+        except Exception as e:  # noqa: BLE001 - a scene this node cannot read: the updates still teach the model
+            log.warning(f"deformable/scene: not used for the mediated model's prior ({type(e).__name__}: {e})")
+            return
+        if prior is None:
+            log.info(f"deformable/scene {doc.get('scene')!r}: its rest surface is not a sphere; the mediated model "
+                     f"learns the surface from the updates")
+            return
+        with self._lock:
+            taken = self.model.set_prior(*prior)
+        if taken:
+            self.prior_source = f"{doc.get('scene')}: sphere c={list(prior[0])} rho={prior[1]:.6g}"
+            log.info(f"mediated model: rest surface of {doc.get('scene')!r} before contact — tool centres on the "
+                     f"sphere c = {list(prior[0])} m, radius {prior[1]:.6g} m")
+        else:
+            log.info("deformable/scene arrived after the first surface update: the mediated model keeps the "
+                     "updates' geometry")
 
     def _on_local_model(self, buf: bytes):
         now = time.monotonic()
@@ -436,6 +491,8 @@ class ProbeNode(Node):
         self.n["wrenches"] += 1
         with self._lock:
             self._last_wrench_rx = now
+            if self._last_model_rx is None and isinstance(self.model, MediatedContactModel):
+                self.model.alive(now)               # the simulation is there: a prior renders (_rendering)
             isf = math.isfinite
             if not (isf(v[0]) and isf(v[1]) and isf(v[2])):
                 self.n["bad_wrench"] += 1
@@ -539,7 +596,8 @@ class ProbeNode(Node):
             "last_speed_mps": round(self.guard.last_speed, 4),
             "feedback_source": "local_model" if self._rendering(time.monotonic()) else "wrench",
             "local_models_received": self.n["models"], "bad_local_models": self.n["bad_model"],
-            "rendered_feedback": self.n["rendered"],
+            "rendered_feedback": self.n["rendered"], "local_model_type": self.p.local_model_type,
+            "mediated_prior": self.prior_source,
             **self.device.diagnostics(), **self.log.diagnostics(),
         }
         st.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]

@@ -177,7 +177,10 @@ class MediatedContactModel:
     1 kHz), never as a step; the force that the device's own motion changes is rendered at once
     (it is the model's). What energy the drift can still inject is bounded by the device's
     controller (ros/passivity.py). An update older than ``stale_s`` (none arriving) renders
-    zero; a non-finite update is ignored.
+    zero; a non-finite update is ignored. A contact without a surface (a cloth: in contact with
+    δ₀ = 0, n₀ the force's direction) has no geometry to mediate: its F₀ is held (zero-order
+    hold, as :class:`LocalContactModel` without a plane), so that the mediated model can be the
+    default for every scene.
 
     **The geometry before contact** (:meth:`set_prior`; Mitra & Niemeyer's operator-side model
     is known *before* the first touch). The simulation reports a surface only once the tool is
@@ -233,6 +236,7 @@ class MediatedContactModel:
         self._x_last = None               # the device's last rendered position
         self.x0 = (0.0, 0.0, 0.0)
         self.prior = None                 # (C_p, ρ_p) of set_prior, if it was taken
+        self._f_hold = None               # F₀ of a contact without a surface (a cloth): zero-order hold
         self._surface_updates = 0         # updates that carried a surface
 
     def set_prior(self, center, radius: float) -> bool:
@@ -279,7 +283,11 @@ class MediatedContactModel:
         nn = math.sqrt(nx * nx + ny * ny + nz * nz)
         if nn == 0.0 or (depth == 0.0 and active):     # no plane (far, or a cloth): keep the model
             self.t = t
+            # a contact without a depth (a cloth: no surface to press into): hold its F₀, as
+            # LocalContactModel does; out of contact (far from a body) nothing is held
+            self._f_hold = (fx, fy, fz) if active else None
             return
+        self._f_hold = None
         n = (nx / nn, ny / nn, nz / nn)
         q = (px + depth * n[0], py + depth * n[1], pz + depth * n[2])
         if self._last_qn is not None:
@@ -385,7 +393,14 @@ class MediatedContactModel:
     def render_xyz(self, t: float, x) -> tuple[float, float, float]:
         """:meth:`render` as a tuple of plain floats: it runs at every device pose."""
         self._x_last = (float(x[0]), float(x[1]), float(x[2]))
-        if t - self.t > self.stale_s or not self.has_plane or self._p[3] <= 0.0:
+        if t - self.t > self.stale_s:
+            return (0.0, 0.0, 0.0)
+        if self._f_hold is not None:
+            fx, fy, fz = self._f_hold
+            mag = math.sqrt(fx * fx + fy * fy + fz * fz)
+            s = min(1.0, self.f_max / mag) if mag > 0 else 1.0
+            return (fx * s, fy * s, fz * s)
+        if not self.has_plane or self._p[3] <= 0.0:
             return (0.0, 0.0, 0.0)
         return self._force(self._p, self._x_last)
 
