@@ -26,8 +26,9 @@
     local_model: true                # render the force per operator pose from probe/local_model
     local_model_exponent: 1.0        # F ∝ δ^p of the local model (1: measured best, ros/local_model.py)
     local_model_max_stiffness: 10000.0   # N/m, bound of its dF/dδ
-    local_model_type: tracking       # tracking | mediated (probe_node beside the device, network towards sim_node)
+    local_model_type: mediated       # mediated (shipped: the operator side's contact model, docs/teleop.md) | tracking
     mediated_prior_stiffness: 6000.0 # N/m^1.5, mediated model's K before the first contact (sphere_fem: 6.1e3)
+    mediated_prior_geometry: true    # the body's rest surface from deformable/scene before the first contact
     watchdog_rate_hz: 200.0
     diagnostics_rate_hz: 1.0
     executor: events                 # events | single

@@ -22,7 +22,7 @@
     hand_stiffness_n_per_m: 200.0    # N/m, hand grip stiffness k_h
     hand_damping_n_s_per_m: 4.0      # N·s/m, hand grip damping b_h
     feedback_timeout_s: 0.1          # s, older (or no) feedback counts as zero
-    passivity: false                 # passivity controller on the feedback (for delayed links)
+    passivity: true                  # passivity controller on the feedback (shipped: tdpa_er; false: observer only)
     controller: tdpa_er              # tdpa_er (no chatter) | tdpa (Hannaford & Ryu 2002); docs/teleop.md
     passivity_alpha_max: 0.0         # N·s/m, its damping limit (0: mass_kg · rate_hz)
     frame_id: device

@@ -158,7 +158,8 @@ def run(delay_ms: float, passivity: bool, jitter: float, loss: float, scene: str
                                          "-p", "mesh_rate_hz:=0.0"], env, log_dir))
         d = float(delay_ms)
         if network_at == "device":              # device | network | probe_node, sim_node
-            procs.append(_start("probe_node", ["--params-file", str(REPO / "config/probe.yaml")], env, log_dir))
+            procs.append(_start("probe_node", ["--params-file", str(REPO / "config/probe.yaml"),
+                                               "-p", "local_model_type:=tracking"], env, log_dir))
             lines = ["-p", "inputs:=[dev/operator/pose,operator/force_feedback]",
                      "-p", "outputs:=[operator/pose,dev/operator/force_feedback]",
                      "-p", "types:=[geometry_msgs/msg/PoseStamped,geometry_msgs/msg/WrenchStamped]"]

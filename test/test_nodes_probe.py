@@ -373,9 +373,10 @@ def test_the_local_model_renders_the_force_for_every_pose_at_once_and_converges_
 
     from deform_sim_ros.ros.local_model import LOCAL_MODEL_FIELDS
 
-    # both rate limits open (the soft start of the first pose too): the render itself is checked
-    p = launch("probe_node", params={"max_force_rate_n_per_s": 1.0e6, "reacquire_force_rate_n_per_s": 1.0e6,
-                                     "max_force_n": 10.0})
+    # both rate limits open (the soft start of the first pose too): the render itself is checked;
+    # the tracking model (probe_node beside sim_node), not the default mediated one
+    p = launch("probe_node", params={"local_model_type": "tracking", "max_force_rate_n_per_s": 1.0e6,
+                                     "reacquire_force_rate_n_per_s": 1.0e6, "max_force_n": 10.0})
     rig = Rig(graph)
     lm = graph.publisher("/probe/local_model", Float64MultiArray)
     rig.connected(p)

@@ -54,8 +54,8 @@ is published at once, stamped with the operator pose's stamp: the force for the 
 has now, one hop after it, at the device's rate whatever the physics rate; at x = x₀ it is the
 simulation's force. With ``local_model`` false, or while no local model arrives (a sim_node with
 ``publish_local_model`` false), f_d is published on every /probe/wrench instead, stamped with the
-wrench's stamp (the simulated time of the step). The model (``local_model_type``) is
-``mediated`` in the shipped configuration (docs/teleop.md): the operator side's own contact
+wrench's stamp (the simulated time of the step). The model (``local_model_type``) is by
+default ``mediated``, the shipped configuration (docs/teleop.md): the operator side's own contact
 model (MediatedContactModel: model-mediated teleoperation, for a probe_node beside the device
 with the network towards sim_node; late updates drift it, never step it), which takes the body's
 rest surface from sim_node's transient-local ``deformable/scene`` (``mediated_prior_geometry``)
@@ -163,7 +163,7 @@ SPEC = [
             low=0.5, high=3.0),
     P.Param("local_model_max_stiffness", 1.0e4, "bound of the local model's dF/dδ", "N/m",
             low=0.0, high=1.0e7, low_open=True),
-    P.Param("local_model_type", "tracking", "mediated (the shipped layout, docs/teleop.md): the operator "
+    P.Param("local_model_type", "mediated", "mediated (the shipped layout, docs/teleop.md): the operator "
             "side's own contact model, updated passively from late results (probe_node beside the device, the "
             "network towards sim_node: model-mediated teleoperation, ros/local_model.py MediatedContactModel); "
             "tracking: the simulation's force extrapolated about its last pose (LocalContactModel)",

@@ -63,8 +63,9 @@ SPEC = [r for r in _DEMO_SPEC if r.name in _MOTION_PARAMS] + [
     P.Param("hand_damping_n_s_per_m", 4.0, "damping b_h of the hand's grip", "N·s/m", low=0.0, high=1.0e3, read_only=RO),
     P.Param("feedback_timeout_s", 0.1, "feedback older than this (or none yet) counts as zero", "s",
             low=0.0, high=10.0, low_open=True, read_only=RO),
-    P.Param("passivity", False, "passivity controller on the feedback (deform_sim_ros.ros.passivity): damps "
-            "what a delayed loop would otherwise inject; which one: controller", read_only=RO),
+    P.Param("passivity", True, "passivity controller on the feedback (deform_sim_ros.ros.passivity): damps "
+            "what a delayed loop would otherwise inject; which one: controller (on by default: the shipped "
+            "configuration, docs/teleop.md; false: the observer only)", read_only=RO),
     P.Param("controller", "tdpa_er", "with passivity on: tdpa (Hannaford & Ryu 2002) or tdpa_er (energy split by "
             "direction, reference-energy following: continuous damping, no chatter); off: observer only",
             choices=CONTROLLERS[1:], read_only=RO),
