@@ -176,6 +176,10 @@ def test_a_prior_is_taken_only_before_the_first_surface_and_only_from_a_sphere()
     assert c == (0.0, 0.0, 0.0) and rho == pytest.approx(0.11)
     assert surface_prior(load_scene("sphere_fem"), probe_radius=0.02)[1] == pytest.approx(0.12)
     assert surface_prior(load_scene("flag")) is None                # a cloth: no rest surface to press
+    from deform_sim_ros.core.scene import CONFIG_DIR, scene_from_dict, yaml_load
+    coarse = yaml_load((CONFIG_DIR / "sphere_fem.yaml").read_text())
+    coarse["body"]["level"] = 2                                     # faces 1.5 mm inside the sphere
+    assert surface_prior(scene_from_dict(coarse)) is None           # ... the prior would press too early
 
 
 def test_a_cloth_contact_is_held_as_the_tracking_model_holds_it():

@@ -409,34 +409,44 @@ def surface_prior(scene, probe_radius: float | None = None, tolerance: float = 1
     """The rest surface of tool centres of ``scene``'s body as a sphere ``(centre (3,), radius)``
     (m, world), for :meth:`MediatedContactModel.set_prior`; None where it is not one.
 
-    An icosphere body (centre c, radius R; its vertices lie on that sphere, its faces at most
-    the sagitta inside it: 0.4 mm at level 3) gives (c, R + r), r the tool's radius
+    An icosphere body (centre c, radius R) gives (c, R + r), r the tool's radius
     (``probe_radius``, else the scene's ``contact.probe_radius``). A mesh body is fitted by the
     least-squares sphere through its vertices, |x|² = 2 c·x + (R² − |c|²) (linear in c and
-    R² − |c|²), and used only if every vertex is within ``tolerance`` of it. An open body (a
-    cloth, a grid) or a body without contact has none: its first touch is learned from the
-    updates."""
+    R² − |c|²). Either is used only where the triangles the contact sees are that sphere within
+    ``tolerance``: every vertex within it of the sphere, and every face's plane no deeper than
+    R − tolerance from c (a flat face lies inside the sphere through its corners by its sagitta:
+    0.38 mm at icosphere level 3 with R = 0.1 m, 1.5 mm at level 2 — there the prior would press
+    before the body does). An open body (a cloth, a grid), a body without contact, or one that
+    is not a sphere has none: its first touch is learned from the updates."""
     body = scene.body
-    if scene.contact is None:
+    if scene.contact is None or body.shape not in ("icosphere", "mesh"):
         return None
     r = float(probe_radius) if probe_radius else float(scene.contact.probe_radius)
-    if body.shape == "icosphere":
-        return tuple(float(v) for v in body.center), float(body.radius) + r
-    if body.shape != "mesh":
-        return None
-    from ..core.mesh_io import load_mesh
     try:
-        X, _F = load_mesh(body.mesh, body.scale, body.translate, field="body.path")
-    except Exception:  # noqa: BLE001 - no file here: no prior (the updates still teach the model)
+        if body.shape == "icosphere":
+            from ..core.icosphere import icosphere
+            X, F = icosphere(body.level, body.radius, body.center)
+            c, radius = np.asarray(body.center, dtype=float), float(body.radius)
+        else:
+            from ..core.mesh_io import load_mesh
+            X, F = load_mesh(body.mesh, body.scale, body.translate, field="body.path")
+            X = np.asarray(X, dtype=float)
+            A = np.hstack([2.0 * X, np.ones((len(X), 1))])
+            sol, *_ = np.linalg.lstsq(A, np.sum(X * X, axis=1), rcond=None)
+            c = sol[:3]
+            radius_sq = float(sol[3] + c @ c)
+            if not radius_sq > 0:
+                return None
+            radius = math.sqrt(radius_sq)
+    except Exception:  # noqa: BLE001 - no mesh file here: no prior (the updates still teach the model)
         return None
-    X = np.asarray(X, dtype=float)
-    A = np.hstack([2.0 * X, np.ones((len(X), 1))])
-    sol, *_ = np.linalg.lstsq(A, np.sum(X * X, axis=1), rcond=None)
-    c = sol[:3]
-    radius_sq = float(sol[3] + c @ c)
-    if not radius_sq > 0:
-        return None
-    radius = math.sqrt(radius_sq)
+    X, F = np.asarray(X, dtype=float), np.asarray(F)
     if float(np.max(np.abs(np.linalg.norm(X - c, axis=1) - radius))) > tolerance:
+        return None
+    a, b, d = X[F[:, 0]], X[F[:, 1]], X[F[:, 2]]
+    nf = np.cross(b - a, d - a)
+    nf /= np.maximum(np.linalg.norm(nf, axis=1), 1e-300)[:, None]
+    plane = np.abs(np.sum(nf * (a - c), axis=1))       # distance of each face's plane from c
+    if radius - float(np.min(plane)) > tolerance:
         return None
     return tuple(float(v) for v in c), radius + r
