@@ -258,8 +258,9 @@ class ProbeNode(Node):
         self.create_subscription(Float64MultiArray, "probe/local_model", self._on_local_model,
                                  qos.HAPTIC_SUB, raw=True)
         self.prior_source = "none"
+        self._scene_sub = self._scene_timer = None
         if isinstance(self.model, MediatedContactModel) and p.mediated_prior_geometry:
-            self.create_subscription(String, "deformable/scene", self._on_scene, qos.SCENE)
+            self._scene_sub = self.create_subscription(String, "deformable/scene", self._on_scene, qos.SCENE)
         self.create_service(SetBool, "~/clutch", self._on_clutch)
         self._watchdog = RateLoop(p.watchdog_rate_hz, self._watchdog_tick, "probe_watchdog",
                                   on_error=self._loop_error)
@@ -405,6 +406,12 @@ class ProbeNode(Node):
         x0 = self.model.x0
         return (float(x0[0]), float(x0[1]), float(x0[2]))
 
+    def _drop_scene_subscription(self):
+        self.destroy_timer(self._scene_timer)
+        if self._scene_sub is not None:
+            self.destroy_subscription(self._scene_sub)
+            self._scene_sub = None
+
     def _rendering(self, now: float) -> bool:
         """Feedback comes from the local model: asked for, and a local model is arriving — or,
         before the first one, a mediated model with the body's rest surface while the simulation
@@ -420,7 +427,16 @@ class ProbeNode(Node):
     def _on_scene(self, msg):
         """deformable/scene: the scene the simulation runs; its rest surface becomes the mediated
         model's geometry before contact (MediatedContactModel.set_prior), if it is a sphere and no
-        surface update has come first. One line says what was taken, or why not."""
+        surface update has come first. One line says what was taken, or why not. The first message
+        is the only one used (a prior is taken only before the first surface update), so the
+        subscription is then dropped. Kept for the whole session, this reliable reader of sim_node's
+        writer made test_nodes_probe's freeze test fail in 5 of 10 runs (probe_node silent through a
+        whole SIGSTOP of sim_node in up to 3 of 20 freezes; why is not known: issue 20's stall); with
+        it dropped, 2 of 14 failed; with no such reader 1 of 13 (tracking 1 of 9, mediated with
+        mediated_prior_geometry false 0 of 4), all on this
+        shared, loaded machine."""
+        if self._scene_timer is None:           # drop the reader from the executor, not inside its callback
+            self._scene_timer = self.create_timer(0.0, self._drop_scene_subscription)
         from ..bag.session import parse_scene_document
         from ..core.scene import scene_from_dict, yaml_load
         log = self.get_logger()
