@@ -432,7 +432,7 @@ class ProbeNode(Node):
         subscription is then dropped. Kept for the whole session, this reliable reader of sim_node's
         writer made test_nodes_probe's freeze test fail in 5 of 10 runs (probe_node silent through a
         whole SIGSTOP of sim_node in up to 3 of 20 freezes; why is not known: issue 20's stall); with
-        it dropped, 2 of 14 failed; with no such reader 1 of 13 (tracking 1 of 9, mediated with
+        it dropped, 3 of 15 failed; with no such reader 1 of 13 (tracking 1 of 9, mediated with
         mediated_prior_geometry false 0 of 4), all on this
         shared, loaded machine."""
         if self._scene_timer is None:           # drop the reader from the executor, not inside its callback
