@@ -429,12 +429,11 @@ class ProbeNode(Node):
         model's geometry before contact (MediatedContactModel.set_prior), if it is a sphere and no
         surface update has come first. One line says what was taken, or why not. The first message
         is the only one used (a prior is taken only before the first surface update), so the
-        subscription is then dropped. Kept for the whole session, this reliable reader of sim_node's
-        writer made test_nodes_probe's freeze test fail in 5 of 10 runs (probe_node silent through a
-        whole SIGSTOP of sim_node in up to 3 of 20 freezes; why is not known: issue 20's stall); with
-        it dropped, 3 of 15 failed; with no such reader 1 of 13 (tracking 1 of 9, mediated with
-        mediated_prior_geometry false 0 of 4), all on this
-        shared, loaded machine."""
+        subscription is then dropped: no reader of sim_node stays matched that the session does not
+        need. (test_nodes_probe's freeze test, on this shared machine at load average 4-7: with the
+        reader kept it failed in 5 of 10 runs; dropped, 4 of 19; with the tracking model, which has
+        no such reader, 3 of 13 - the same failure modes, issue 20's stall among them: the drop is
+        not shown to matter.)"""
         if self._scene_timer is None:           # drop the reader from the executor, not inside its callback
             self._scene_timer = self.create_timer(0.0, self._drop_scene_subscription)
         from ..bag.session import parse_scene_document
