@@ -72,6 +72,7 @@ TOP = 0.1 + 0.01            # sphere radius + probe radius, m
 
 
 EXTRA_SIM_PARAMS = {}        # --sim-param k:=v (table A)
+EXTRA_PROBE_PARAMS = {}      # --probe-param k:=v (table C)
 
 
 def _env():
@@ -413,7 +414,7 @@ def bench_transport(b: Bench, env, log_dir, seconds, scene, record=True):
     motions = [Motion(kind=k, center=tuple(bd.center), radius=bd.radius, probe_radius=sc.contact.probe_radius,
                       depth=0.005, period=1.0, stroke_angle=0.3) for k in ("press", "stroke")]
     procs = [_start("sim_node", {"scene": scene, "mesh_rate_hz": 30.0}, env, log_dir),
-             _start("probe_node", {"max_force_n": 20.0}, env, log_dir)]   # the ceiling: the model, not a device limit
+             _start("probe_node", {"max_force_n": 20.0, **EXTRA_PROBE_PARAMS}, env, log_dir)]   # the ceiling: the model, not a device limit
     from deform_sim_ros.nodes.probe_node import avoid_shared_memory_stalls
     echo_env = dict(env)
     avoid_shared_memory_stalls(echo_env)                    # the echo's transport is probe_node's
@@ -525,6 +526,8 @@ def main(argv=None):
                     help="table A: also run every row with this many CPU-bound neighbour processes (a busy machine)")
     ap.add_argument("--sim-param", action="append", default=[], metavar="NAME:=VALUE",
                     help="table A: an extra sim_node parameter (repeatable)")
+    ap.add_argument("--probe-param", action="append", default=[], metavar="NAME:=VALUE",
+                    help="table C: an extra probe_node parameter (repeatable), e.g. local_model_type:=tracking")
     ap.add_argument("--mesh-sink", action="store_true",
                     help="table A: a viewer's stand-in subscribes /deformable/mesh in its own process")
     ap.add_argument("--skip-rate", action="store_true")
@@ -543,6 +546,9 @@ def main(argv=None):
     for kv in a.sim_param:
         k, _, v = kv.partition(":=")
         EXTRA_SIM_PARAMS[k] = v
+    for kv in a.probe_param:
+        k, _, v = kv.partition(":=")
+        EXTRA_PROBE_PARAMS[k] = v
     env = _env()
     log_dir = Path(tempfile.mkdtemp(prefix="bench_ros_"))
     load = os.getloadavg()
