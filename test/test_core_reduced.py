@@ -351,8 +351,10 @@ def test_column_prefetcher_runs_ahead_of_the_probe_and_stops():
     assert 0.01 < sim.prefetch_radius < 0.03
     with ColumnPrefetcher(sim) as pf:
         pf.update(path[0])
-        t_end = time.monotonic() + 10.0
-        while sim.residual_columns_prefetched == 0 and time.monotonic() < t_end:   # builds the LU, then columns
+        # builds the LU, then columns: the thread runs at nice 19, so beside two busy neighbours it
+        # gets ~1.5 % of a core (tens of seconds for what takes half a second alone)
+        t_end = time.monotonic() + 120.0
+        while sim.residual_columns_prefetched == 0 and time.monotonic() < t_end:
             time.sleep(0.002)
         sim.reset()
         F = np.zeros_like(F0)

@@ -324,10 +324,19 @@ class ProbeNode(Node):
             f"{self.device.describe()}")
 
     def close(self):
+        if self._deadman is not None and self._deadman.ready():
+            self._deadman.ask_to_stop()     # its exit overlaps ours (a starting one is killed in close)
         for loop in (self._watchdog, self._diag):   # both asked first: their last ticks overlap
             loop.request_stop()
         for loop in (self._watchdog, self._diag):
             loop.join(2.0)
+        with self._lock:                    # a node that stops leaves no force on the device
+            if self.n["feedback"] > 0 and self.context.ok():
+                try:
+                    self._send_feedback(cdr.split_stamp(self.get_clock().now().nanoseconds),
+                                        self.shaper.zero(time.monotonic()), time.monotonic())
+                except Exception:  # noqa: BLE001 - the context going down under us: the deadman's zeros
+                    pass
         if self._deadman is not None:
             close_in_background(self._deadman).join(1.5)
 

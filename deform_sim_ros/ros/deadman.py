@@ -233,16 +233,24 @@ class Deadman:
             return True
         return False
 
-    def close(self, timeout: float = 1.0) -> None:
-        """Stop the child (closing its stdin tells it: it sends its zeros and exits), then free
-        the block. A child still starting (no publisher yet: nothing to send) is killed at once,
-        so that a node stopped during its start-up exits at once too."""
-        if self._proc is not None:
-            ready = self.ready()
+    def ask_to_stop(self) -> None:
+        """Close the child's stdin: it sends its zeros and exits (returns at once; :meth:`close`
+        waits for it). Called first thing when probe_node stops, so that the child's exit overlaps
+        probe_node's own."""
+        if self._proc is not None and not self._proc.stdin.closed:
             try:
                 self._proc.stdin.close()
             except OSError:
                 pass
+
+    def close(self, timeout: float = 0.3) -> None:
+        """Stop the child: closing its stdin asks it to send its zeros and exit; one that has not
+        within ``timeout`` s (a loaded machine), or is still starting (no publisher yet: nothing to
+        send), is killed, so that probe_node's own exit is never held by it (probe_node sends its
+        last zero itself). Then free the block."""
+        if self._proc is not None:
+            ready = self.ready()
+            self.ask_to_stop()
             try:
                 if not ready:
                     self._proc.kill()
@@ -310,7 +318,10 @@ def child_main(fd, targets, frame_id, node_name, namespace, rate_hz, parent_pid)
                         zero()
                         time.sleep(period)
                     node.get_logger().info("probe_node stopped or is gone: zero force sent to the device, exiting")
-                break
+                # out at once: the node leaves the ROS graph (destroy_node), the participant is not torn
+                # down (rclpy's shutdown takes ~1 s on a loaded machine and probe_node waits for us)
+                node.destroy_node()
+                os._exit(0)
             now = time.monotonic()
             if now - t_parent >= PARENT_CHECK_S:
                 t_parent = now
@@ -357,7 +368,7 @@ def main(argv=None) -> None:
     child_main(a.fd, targets, a.frame, a.name, a.namespace, a.rate, a.parent)
 
 
-def close_in_background(deadman: Deadman, timeout: float = 1.0) -> threading.Thread:
+def close_in_background(deadman: Deadman, timeout: float = 0.3) -> threading.Thread:
     """:meth:`Deadman.close` from a helper thread (a node shutting down never hangs on it)."""
     t = threading.Thread(target=deadman.close, args=(timeout,), name="deadman_stop", daemon=True)
     t.start()
