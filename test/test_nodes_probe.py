@@ -85,10 +85,14 @@ def _stop_cleanly(p):
 
 
 def test_feedback_is_saturated_rotated_and_relayed_to_driver_topics(launch, graph):
+    # the wrench path (each feedback answers one wrench, with its stamp): the tracking model, which
+    # renders only from probe/local_model (none here); the mediated default renders its own model at
+    # every pose, with the last wrench's force held, so a pose stamped after a wrench changed can
+    # carry the force before it
     p = launch("probe_node", params={"rotation_rpy": [0.0, 0.0, math.pi / 2], "max_force_n": 3.3,
                                      "max_force_rate_n_per_s": 1.0e5, "reacquire_force_rate_n_per_s": 1.0e5,
                                      "wrench_command_topic": "/touch/wrench_cmd",
-                                     "vector3_command_topic": "/touch/force_cmd"})
+                                     "vector3_command_topic": "/touch/force_cmd", "local_model_type": "tracking"})
     rig = Rig(graph)
     wcmd = graph.collect("/touch/wrench_cmd", Wrench)
     vcmd = graph.collect("/touch/force_cmd", Vector3)
@@ -470,7 +474,9 @@ def test_the_mediated_model_feels_the_first_touch_from_the_scene_before_any_loca
     for z, fz in cases.items():
         got = np.array(seen[z][20:])                          # after the first poses' re-acquisition
         assert len(got) > 10 and np.allclose(got, (0.0, 0.0, fz), atol=1e-6), (z, fz, got[:5])
-    v = rig.diag_values()
-    assert v["feedback_source"] == "local_model" and "sphere" in v["mediated_prior"], v
-    assert int(v["local_models_received"]) == 0, v
+    # a report from while the stream ran (the last one may come after it, the input stale by then)
+    reports = [{kv.key: kv.value for kv in st.values} for _, a in graph.snapshot(rig.diag) for st in a.status
+               if st.name.startswith("probe_node")]
+    assert any(r["feedback_source"] == "local_model" and "sphere" in r["mediated_prior"] for r in reports), reports[-1:]
+    assert int(reports[-1]["local_models_received"]) == 0, reports[-1]
     _stop_cleanly(p)
