@@ -51,7 +51,7 @@ def test_a_stopped_probe_node_leaves_no_force_on_the_device_and_resumes_softly(l
     import threading
 
     soft = 100.0                                   # N/s: the soft start, 0.1 N per 1 kHz tick
-    p = launch("probe_node", params={"stale_timeout_s": STALE, "local_model": False,
+    p = launch("probe_node", params={"deadman": True, "stale_timeout_s": STALE, "local_model": False,
                                      "max_force_rate_n_per_s": 1.0e4, "reacquire_force_rate_n_per_s": soft})
     rig = Rig(graph)
     rig.connected(p)
@@ -95,7 +95,7 @@ def test_a_stopped_probe_node_leaves_no_force_on_the_device_and_resumes_softly(l
 
 
 def test_the_deadman_is_restarted_when_killed_and_exits_with_a_killed_probe_node(launch, graph):
-    p = launch("probe_node", params={"stale_timeout_s": STALE})
+    p = launch("probe_node", params={"deadman": True, "stale_timeout_s": STALE})
     rig = Rig(graph)
     rig.connected(p)
     wait_until(lambda: (rig.diag_values() or {}).get("deadman") == "running", 60, what="the deadman")

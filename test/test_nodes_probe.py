@@ -295,7 +295,7 @@ def test_the_stale_zero_arrives_within_the_timeout_in_every_freeze_of_sim_node(l
 
     stale = 0.1
     sim = launch("sim_node", params={"scene": "sphere", "mesh_rate_hz": 0.0})
-    p = launch("probe_node", params={"stale_timeout_s": stale, "max_force_rate_n_per_s": 1.0e4,
+    p = launch("probe_node", params={"deadman": True, "stale_timeout_s": stale, "max_force_rate_n_per_s": 1.0e4,
                                      "reacquire_force_rate_n_per_s": 1.0e4})
     fb = graph.collect("/operator/force_feedback", WrenchStamped)
     wrenches = graph.collect("/probe/wrench", WrenchStamped, raw=True)     # sim_node's, as probe_node gets them

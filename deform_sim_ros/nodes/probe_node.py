@@ -81,7 +81,7 @@ from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import SetBool
 
-from ..ros import cdr, device_io, qos
+from ..ros import cdr, device_io, qos, shutdown
 from ..ros import params as P
 from ..ros.executor import EXECUTORS, main_exit
 from ..ros.feedback import ForceShaper
@@ -177,9 +177,10 @@ SPEC = [
             "once over a delayed link (ros/local_model.py surface_prior)",
             read_only="the subscription is made at start-up"),
     P.Param("watchdog_rate_hz", 200.0, "rate of the staleness check", "Hz", low=1.0, high=2000.0),
-    P.Param("deadman", True, "a process of its own beside probe_node sends zero force on the device's topics "
+    P.Param("deadman", False, "a process of its own beside probe_node sends zero force on the device's topics "
             "when probe_node itself has not run for stale_timeout_s (stopped, or held by a frozen neighbour; "
-            "ros/deadman.py)", read_only="the deadman process is started with the node"),
+            "ros/deadman.py); off by default: with it probe_node's exit under a 1 kHz stream on a busy machine "
+            "takes up to ~0.5 s longer", read_only="the deadman process is started with the node"),
     P.Param("diagnostics_rate_hz", 1.0, "rate of /diagnostics", "Hz", low=0.01, high=100.0),
     P.Param("executor", "events", "rclpy executor", choices=EXECUTORS,
             read_only="the executor is chosen at start-up"),
@@ -259,6 +260,7 @@ class ProbeNode(Node):
         self.device = device_io.DeviceIO(self, p.device_profile, p.device_namespace, self._on_operator_pose,
                                          self.log, qos.HAPTIC_SUB, qos.HAPTIC_PUB)
         self._deadman = None            # started with the node (start()): ros/deadman.py
+        self._closing = False
         self._deadman_targets = [(self.pub_fb.topic_name, "wrench_stamped")]   # resolved: remaps, namespace
         if self.device.topics.command:
             self._deadman_targets.append((self.device.resolved(self.device.topics.command),
@@ -324,6 +326,7 @@ class ProbeNode(Node):
             f"{self.device.describe()}")
 
     def close(self):
+        self._closing = True                # no deadman restart from here on
         if self._deadman is not None and self._deadman.ready():
             self._deadman.ask_to_stop()     # its exit overlaps ours (a starting one is killed in close)
         for loop in (self._watchdog, self._diag):   # both asked first: their last ticks overlap
@@ -627,7 +630,8 @@ class ProbeNode(Node):
 
     # ------------------------------------------------------------- diagnostics
     def _diagnostics_tick(self):
-        if self._deadman is not None and not self._deadman.alive() and self.context.ok():
+        if (self._deadman is not None and not self._deadman.alive() and self.context.ok()
+                and not shutdown.requested() and not self._closing):   # a SIGTERM to the group ends it too
             self.log.error("deadman_down", "the deadman process is gone (killed?): restarted")
             self._deadman.start()
         try:
