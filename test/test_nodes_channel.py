@@ -39,8 +39,13 @@ def test_the_channel_delays_jitters_and_drops_as_set(launch, graph, reorder):
     got = graph.collect("/remote/operator/pose", PoseStamped)
     p.wait_for_log("ready", 60)
     wait_until(lambda: pub.get_subscription_count() > 0, 60, what="channel subscription")
-    _stream(graph, pub, got, 200)                              # warm-up: discovery of the output side
-    wait_until(lambda: len(got) > 100, 30, what="relayed poses")
+    # warm-up until poses come back: the output side's discovery can outlast a short burst (then
+    # everything relayed before this test's subscription matched is gone), so keep sending
+    t_end = time.monotonic() + 60
+    while len(got) <= 100 and time.monotonic() < t_end:
+        _stream(graph, pub, got, 200)
+        time.sleep(0.1)
+    assert len(got) > 100, "no relayed poses within 60 s of streaming"
     time.sleep(0.3)
     with graph._lock:
         got.clear()
