@@ -86,7 +86,7 @@ from ..ros import params as P
 from ..ros.executor import EXECUTORS, main_exit
 from ..ros.feedback import ForceShaper
 from ..ros.local_model import LOCAL_MODEL_FIELDS, LocalContactModel, MediatedContactModel, surface_prior
-from ..ros.pose_guard import JUMP, PoseGuard
+from ..ros.pose_guard import PoseGuard
 from ..ros.deadman import Deadman, close_in_background
 from ..ros.quiet_log import QuietLog
 from ..ros.reacquire import Reacquisition, device_step

@@ -205,10 +205,6 @@ class Deadman:
         """``running`` (ready), ``starting`` or ``down``: for /diagnostics."""
         return "running" if self.ready() else ("starting" if self.alive() else "down")
 
-    @property
-    def pid(self) -> int:
-        return self._proc.pid
-
     def beat(self, now: float, t_fresh: float) -> None:
         """probe_node is running at ``now`` with inputs fresh since ``t_fresh`` (time.monotonic(), s).
         t_fresh first: the child never sees a new t_alive with an old t_fresh."""
