@@ -58,13 +58,17 @@ def test_mesh_from_a_child_process_follows_the_body_on_the_namespaced_topic(laun
     assert m.type == Marker.TRIANGLE_LIST and m.header.frame_id == "world"
     assert len(m.points) == 3 * 5120 and len(m.colors) == len(m.points)
     assert _top_z(m) == pytest.approx(0.1, abs=2e-4)                # at rest
-    # press 5 mm: the published surface follows the body (its top moves down by millimetres)
-    t_end = time.monotonic() + 2.0
-    while time.monotonic() < t_end:
-        pose.publish(_probe(TOP - 0.005))
-        time.sleep(0.005)
-    n0 = len(meshes)
-    wait_until(lambda: len(meshes) >= n0 + 2, 10, what="meshes while pressed")
+    # press 5 mm: the published surface follows the body (its top moves down by millimetres). The
+    # press goes on until a mesh shows the top 2 mm down, at most 20 s (beside busy neighbours the
+    # physics and the mesh process can run behind the wall clock)
+    t_out = time.monotonic() + 20.0
+    tops = []
+    while not tops or tops[-1] >= 0.1 - 0.002:
+        for _ in range(20):
+            pose.publish(_probe(TOP - 0.005))
+            time.sleep(0.005)
+        tops = [_top_z(m) for _, m in graph.snapshot(meshes)[-1:]]
+        assert time.monotonic() < t_out, f"the published top never went 2 mm down in 20 s: last {tops}"
     pressed = graph.snapshot(meshes)[-1][1]
     assert 0.1 - 0.006 < _top_z(pressed) < 0.1 - 0.002
     wait_until(lambda: _values(graph.snapshot(diag)) is not None

@@ -179,8 +179,8 @@ SPEC = [
     P.Param("watchdog_rate_hz", 200.0, "rate of the staleness check", "Hz", low=1.0, high=2000.0),
     P.Param("deadman", False, "a process of its own beside probe_node sends zero force on the device's topics "
             "when probe_node itself has not run for stale_timeout_s (stopped, or held by a frozen neighbour; "
-            "ros/deadman.py); off by default: with it probe_node's exit under a 1 kHz stream on a busy machine "
-            "takes up to ~0.5 s longer", read_only="the deadman process is started with the node"),
+            "ros/deadman.py); off by default (a second process and DDS participant); turn it on for a real device",
+            read_only="the deadman process is started with the node"),
     P.Param("diagnostics_rate_hz", 1.0, "rate of /diagnostics", "Hz", low=0.01, high=100.0),
     P.Param("executor", "events", "rclpy executor", choices=EXECUTORS,
             read_only="the executor is chosen at start-up"),
@@ -275,7 +275,11 @@ class ProbeNode(Node):
                                  qos.HAPTIC_SUB, raw=True)
         self.prior_source = "none"
         self._scene_sub = self._scene_timer = None
+        self._scene_q = None
         if isinstance(self.model, MediatedContactModel) and p.mediated_prior_geometry:
+            import queue
+            self._scene_q = queue.SimpleQueue()
+            threading.Thread(target=self._scene_worker, name="probe_scene", daemon=True).start()
             self._scene_sub = self.create_subscription(String, "deformable/scene", self._on_scene, qos.SCENE)
         self.create_service(SetBool, "~/clutch", self._on_clutch)
         self._watchdog = RateLoop(p.watchdog_rate_hz, self._watchdog_tick, "probe_watchdog",
@@ -477,14 +481,34 @@ class ProbeNode(Node):
         need. (test_nodes_probe's freeze test, on this shared machine at load average 4-7: with the
         reader kept it failed in 5 of 10 runs; dropped, 4 of 19; with the tracking model, which has
         no such reader, 3 of 13 - the same failure modes, issue 20's stall among them: the drop is
-        not shown to matter.)"""
+        not shown to matter.)
+
+        The message is handed to the ``probe_scene`` thread (:meth:`_scene_worker`): reading a
+        scene imports the core (numba, scipy: 0.8 s of CPU alone, over 1 s beside busy neighbours)
+        and builds its mesh, which in this callback held the executor, so every pose, wrench and
+        a stop waited behind it (py-spy: a SIGINT waited 1.0 s in this import)."""
         if self._scene_timer is None:           # drop the reader from the executor, not inside its callback
             self._scene_timer = self.create_timer(0.0, self._drop_scene_subscription)
+            self._scene_q.put(msg.data)
+
+    def _scene_worker(self):
+        """The ``probe_scene`` thread: imports what reading a scene needs as the node starts (off the
+        executor), then takes the first deformable/scene message and sets the prior from it."""
+        try:
+            from ..bag import session  # noqa: F401 - imported here, before the message, off the 1 kHz path
+            from ..core import scene as _scene  # noqa: F401
+        except Exception as e:  # noqa: BLE001 - no prior then: the updates still teach the model
+            self.get_logger().warning(f"deformable/scene: cannot be read here ({type(e).__name__}: {e}); "
+                                      "the mediated model learns the surface from the updates")
+            return
+        self._take_scene(self._scene_q.get())
+
+    def _take_scene(self, data: str):
         from ..bag.session import parse_scene_document
         from ..core.scene import scene_from_dict, yaml_load
         log = self.get_logger()
         try:
-            doc = parse_scene_document(msg.data)
+            doc = parse_scene_document(data)
             path = doc.get("scene_path") or ""
             from pathlib import Path
             scene = scene_from_dict(yaml_load(doc["scene_yaml"]), source=path or None,

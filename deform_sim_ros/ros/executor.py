@@ -44,18 +44,28 @@ def make_executor(kind: str = "events", context=None):
 
 def spin(executor, context=None) -> None:
     """Process callbacks until SIGINT/SIGTERM (:func:`shutdown.requested`) or until the context
-    shuts down — works around the Jazzy EventsExecutor ``spin()`` hang by spinning on a
-    never-done future in slices of :data:`shutdown.SPIN_SLICE_S`."""
+    shuts down — works around the Jazzy EventsExecutor ``spin()`` hang by spinning in slices of
+    :data:`shutdown.SPIN_SLICE_S` on a future that the stop completes (:func:`shutdown.on_request`:
+    the executor then returns after the callback it is running, not at the end of a slice, which
+    under load and a 1 kHz stream lasted up to 1.7 s)."""
     import rclpy
     from rclpy.executors import ExternalShutdownException
     from rclpy.task import Future
 
-    never = Future()
+    stop = Future()          # completed by the signal's watch thread: the executor stops after its current callback
+
+    def _stop():
+        if not stop.done():
+            stop.set_result(True)
+
+    shutdown.on_request(_stop)
     try:
         while rclpy.ok(context=context) and not shutdown.requested():
-            executor.spin_until_future_complete(never, timeout_sec=shutdown.SPIN_SLICE_S)
+            executor.spin_until_future_complete(stop, timeout_sec=shutdown.SPIN_SLICE_S)
     except (ExternalShutdownException, KeyboardInterrupt):
         pass
+    finally:
+        shutdown.remove_on_request(_stop)
 
 
 def run_node(factory: Callable[[], object], args=None, bad_input: tuple[type, ...] = ()) -> int:

@@ -25,6 +25,7 @@ SPIN_SLICE_S = 0.05   # s: the longest the main loop runs without looking at the
 _requested = threading.Event()
 _received: list[int] = []
 _starting: list[str] = []       # the node's name while it is being built (see starting())
+_on_request: list = []          # called from the watch thread when a stop arrives (see on_request())
 
 
 def _handler(signum, _frame) -> None:
@@ -63,9 +64,38 @@ def _watch(fd: int) -> None:
         if not data:
             return
         stops = [b for b in data if b in (int(s) for s in SIGNALS)]
-        if stops and _starting:
+        if stops:
             _requested.set()
-            _exit_while_starting(stops[0])
+            if _starting:
+                _exit_while_starting(stops[0])
+            _notify()
+
+
+def on_request(fn) -> None:
+    """Call ``fn()`` (from the watch thread, at once) when SIGINT or SIGTERM arrives; now if one
+    already has. :func:`.executor.spin` uses it to stop its executor within one callback: a slice of
+    ``spin_until_future_complete`` with a 50 ms timeout lasted 0.8–1.7 s in probe_node beside two busy
+    neighbours and a 1 kHz stream (its queue of events never emptied), so the flag alone, read
+    between slices, came that late. Not from the Python handler: that runs between two bytecodes of
+    the main thread, possibly inside the lock that ``fn`` takes."""
+    _on_request.append(fn)
+    if _requested.is_set():
+        _notify()
+
+
+def remove_on_request(fn) -> None:
+    try:
+        _on_request.remove(fn)
+    except ValueError:
+        pass
+
+
+def _notify() -> None:
+    for fn in list(_on_request):
+        try:
+            fn()
+        except Exception:  # noqa: BLE001 - a stop must reach every listener
+            pass
 
 
 def install() -> None:
