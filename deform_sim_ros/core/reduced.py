@@ -1340,6 +1340,13 @@ class ReducedSimulation(Simulation):
         zd = self._state.modal[1]
         return float(0.5 * zd @ (self.basis.Mr @ zd))
 
+    def energy(self) -> float:
+        """Kinetic (modal) + elastic (modal) + gravitational potential of the positions, J."""
+        e = self.kinetic_energy() + self.elastic_energy()
+        if self.scene.forces.gravity is not None:
+            e += kn.kinetic_gravity_energy(self._state.x, self._state.v, self._X, self._mass, self._g)[1]
+        return e
+
     def elastic_energy(self) -> float:
         """½ zᵀ ΦᵀSΦ z + ½ F² wᵀG_res w of the last patch load, J (the reduced model's own
         energy; :meth:`Simulation.elastic_energy` of the reconstructed positions differs from it by

@@ -787,10 +787,12 @@ class Simulation:
         return float(self._model.energy(self._state.x))
 
     def energy(self) -> float:
-        """Kinetic + elastic + gravitational potential (relative to rest), J."""
-        e = self.kinetic_energy() + self.elastic_energy()
+        """Kinetic + elastic + gravitational potential (relative to rest), J (the kinetic and the
+        gravitational parts from one pass: the guard evaluates this at every snapshot)."""
+        ke, ug = kn.kinetic_gravity_energy(self._state.x, self._state.v, self._X, self._mass, self._g)
+        e = ke + self.elastic_energy()
         if self.scene.forces.gravity is not None:
-            e += kn.kinetic_gravity_energy(self._state.x, self._state.v, self._X, self._mass, self._g)[1]
+            e += ug
         return e
 
     def stability_margin(self) -> float:

@@ -21,7 +21,11 @@ and applies :func:`dt_max` to the current value.
 """
 from __future__ import annotations
 
+import hashlib
 import math
+import os
+import time
+from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
@@ -37,9 +41,66 @@ def omega_max(K: sp.spmatrix, mass: np.ndarray, free: np.ndarray, arpack_max_dof
     Up to ``arpack_max_dof`` free degrees of freedom: ARPACK (exact to 1e-8). Above: power
     iteration, which approaches λ_max from below, raised by 5 % and capped by the Gershgorin
     bound max_i Σ_j |A_ij| ≥ λ_max, so large bodies get a slightly conservative bound quickly.
+
+    The result is kept by content (:func:`_cached`): the same K, masses and free set give the same
+    number without solving again, in this process and, through a file beside numba's cache, in the
+    next one (ARPACK on the level-4 Navier sphere: 0.58 s of its 0.9 s construction; sim_node builds
+    its scene twice at every start).
     """
     if not np.any(free):
         return 0.0
+    return _cached(K, mass, free, arpack_max_dof)
+
+
+_MEMO: dict[str, float] = {}
+_CACHE_VERSION = "omega_max-1"      # bump when the computation below changes
+
+
+def _cache_dir() -> Path | None:
+    """Where numba keeps its cache (NUMBA_CACHE_DIR, else this package's __pycache__): the set-up
+    (``deform-sim warm``) fills both."""
+    d = os.environ.get("NUMBA_CACHE_DIR")
+    return Path(d) / "deform_sim_ros" if d else Path(__file__).resolve().parent / "__pycache__"
+
+
+def _cached(K, mass, free, arpack_max_dof) -> float:
+    K = K.tocsr()
+    h = hashlib.sha1(_CACHE_VERSION.encode())
+    for a in (K.indptr, K.indices, K.data, np.asarray(mass, float), np.asarray(free, bool)):
+        a = np.ascontiguousarray(a)
+        h.update(str((a.dtype.str, a.shape)).encode())
+        h.update(a.tobytes())
+    h.update(str((K.shape, int(arpack_max_dof))).encode())
+    key = h.hexdigest()
+    if key in _MEMO:
+        return _MEMO[key]
+    d = _cache_dir()
+    f = d / f"omega_max.{key}.txt" if d is not None else None
+    if f is not None:
+        try:
+            w = float(f.read_text())
+            if math.isfinite(w) and w >= 0:
+                _MEMO[key] = w
+                return w
+        except (OSError, ValueError):
+            pass
+    t = time.perf_counter()
+    w = _omega_max(K, mass, free, arpack_max_dof)
+    if len(_MEMO) > 64:
+        _MEMO.clear()
+    _MEMO[key] = w
+    if f is not None and time.perf_counter() - t > 0.05:     # only solves worth a file
+        try:                                  # written whole, then renamed: a reader never sees half
+            d.mkdir(parents=True, exist_ok=True)
+            tmp = f.with_name(f"{f.name}.{os.getpid()}.tmp")
+            tmp.write_text(repr(w))
+            os.replace(tmp, f)
+        except OSError:
+            pass
+    return w
+
+
+def _omega_max(K, mass, free, arpack_max_dof) -> float:
     A = free_operator(K, mass, free)
     n = A.shape[0]
     if n <= 60:
