@@ -69,8 +69,11 @@ def _norm(m):
 
 
 def test_probe_node_force_limit_and_mapping_are_live_and_bad_values_are_refused(launch, graph):
+    # stale_timeout_s 0.5 (also the guard's gap): a pause of this test's own stream (its process is
+    # not real-time; a 0.2 s stall made a stale zero and a soft restart inside the rate-limit ramp)
+    # is not taken for the device going away
     p = launch("probe_node", params={"max_force_rate_n_per_s": 1.0e5,
-                                     "reacquire_force_rate_n_per_s": 1.0e5})
+                                     "reacquire_force_rate_n_per_s": 1.0e5, "stale_timeout_s": 0.5})
     pose_pub = graph.publisher("/operator/pose", PoseStamped)
     wrench_pub = graph.publisher("/probe/wrench", WrenchStamped)
     fb = graph.collect("/operator/force_feedback", WrenchStamped)
@@ -198,8 +201,11 @@ def test_sim_node_wrench_clamp_and_mesh_rate_are_live_physics_rate_is_read_only(
 
 
 def test_probe_node_guard_and_rate_limit_are_live(launch, graph):
+    # stale_timeout_s 0.5 (also the guard's gap): a pause of this test's own stream (its process is
+    # not real-time; a 0.2 s stall made a stale zero and a soft restart inside the rate-limit ramp)
+    # is not taken for the device going away
     p = launch("probe_node", params={"max_force_rate_n_per_s": 1.0e5,
-                                     "reacquire_force_rate_n_per_s": 1.0e5})
+                                     "reacquire_force_rate_n_per_s": 1.0e5, "stale_timeout_s": 0.5})
     pose_pub = graph.publisher("/operator/pose", PoseStamped)
     wrench_pub = graph.publisher("/probe/wrench", WrenchStamped)
     fb = graph.collect("/operator/force_feedback", WrenchStamped)
@@ -230,8 +236,8 @@ def test_probe_node_guard_and_rate_limit_are_live(launch, graph):
     assert ok, reason
     t = stream(1.0, speed=0.1)                                    # twice the new limit: every pose rejected ...
     late = [m for r, m in graph.snapshot(probe) if r > t + 0.1]
-    # ... but the first: after the pause of the parameter calls it is a re-acquisition (issue 16), taken
-    # as the target, not in a step; its probe pose may arrive late on a loaded machine
+    # ... but perhaps the first: after a pause of the parameter calls longer than the gap it is a
+    # re-acquisition (issue 16), taken as the target, not in a step; its probe pose may arrive late
     assert len(late) <= 1 and all(m.pose.position.z <= 0.1 + 0.1 * 0.002 + 1e-9 for m in late), late
     ok, reason = params.set("reacquire_hold_s", 0.1)
     assert ok, reason

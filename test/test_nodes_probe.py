@@ -179,7 +179,9 @@ def test_nonfinite_and_jumping_poses_are_rejected_and_counted(launch, graph):
 
 
 def test_clutch_lets_the_device_recentre_without_moving_the_probe(launch, graph):
-    p = launch("probe_node")
+    # stale_timeout_s 0.5 (the guard's gap): a stall of this test's own stream longer than the
+    # default 0.1 s made a re-acquisition, whose approach is not the exact relative motion checked
+    p = launch("probe_node", params={"stale_timeout_s": 0.5})
     rig = Rig(graph)
     rig.connected(p)
     rig.stream(0.5, pose_fn=lambda i: (0.0, 0.0, 0.15), force_fn=lambda i: (0.0, 0.0, 1.0))
