@@ -30,6 +30,6 @@
     mediated_prior_stiffness: 6000.0 # N/m^1.5, mediated model's K before the first contact (sphere_fem: 6.1e3)
     mediated_prior_geometry: true    # the body's rest surface from deformable/scene before the first contact
     watchdog_rate_hz: 200.0
-    deadman: true                    # zero force from a process of its own when probe_node stops (ros/deadman.py)
+    deadman: false                   # true (for a real device): zero force from a process of its own when probe_node stops (ros/deadman.py)
     diagnostics_rate_hz: 1.0
     executor: events                 # events | single

@@ -233,7 +233,12 @@ def test_teleports_wrong_frames_and_bad_quaternions_never_reach_the_probe(launch
             m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z, m.pose.orientation.w = q
             rig.pose_pub.publish(m)
             time.sleep(0.01)
+    # home poses until more than 200 probe poses came back (10 s at most: beside busy neighbours the
+    # keep-one subscriptions drop many; 139 of 400 were seen in 0.8 s)
+    t_out = time.monotonic() + 10.0
     rig.stream(0.3, pose_fn=lambda i: home)
+    while len(rig.probe) <= 200 and time.monotonic() < t_out:
+        rig.stream(0.1, pose_fn=lambda i: home)
     time.sleep(0.2)
     before = graph.snapshot(rig.probe)
     assert len(before) > 200

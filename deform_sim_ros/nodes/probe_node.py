@@ -177,9 +177,10 @@ SPEC = [
             "once over a delayed link (ros/local_model.py surface_prior)",
             read_only="the subscription is made at start-up"),
     P.Param("watchdog_rate_hz", 200.0, "rate of the staleness check", "Hz", low=1.0, high=2000.0),
-    P.Param("deadman", True, "a process of its own beside probe_node sends zero force on the device's topics "
+    P.Param("deadman", False, "a process of its own beside probe_node sends zero force on the device's topics "
             "when probe_node itself has not run for stale_timeout_s (stopped, or held by a frozen neighbour; "
-            "ros/deadman.py); false saves that process and its DDS participant",
+            "ros/deadman.py); off by default (its start competes with the session's first second for the "
+            "CPU of a small machine); turn it on for a real device",
             read_only="the deadman process is started with the node"),
     P.Param("diagnostics_rate_hz", 1.0, "rate of /diagnostics", "Hz", low=0.01, high=100.0),
     P.Param("executor", "events", "rclpy executor", choices=EXECUTORS,
