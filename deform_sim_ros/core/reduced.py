@@ -1340,12 +1340,9 @@ class ReducedSimulation(Simulation):
         zd = self._state.modal[1]
         return float(0.5 * zd @ (self.basis.Mr @ zd))
 
-    def energy(self) -> float:
-        """Kinetic (modal) + elastic (modal) + gravitational potential of the positions, J."""
-        e = self.kinetic_energy() + self.elastic_energy()
-        if self.scene.forces.gravity is not None:
-            e += kn.kinetic_gravity_energy(self._state.x, self._state.v, self._X, self._mass, self._g)[1]
-        return e
+    def _kinetic_gravity(self) -> tuple[float, float]:
+        """(the modal kinetic energy, gravity's potential of the positions), J."""
+        return self.kinetic_energy(), super()._kinetic_gravity()[1]
 
     def elastic_energy(self) -> float:
         """½ zᵀ ΦᵀSΦ z + ½ F² wᵀG_res w of the last patch load, J (the reduced model's own

@@ -779,8 +779,12 @@ class Simulation:
         self._snapshot()
 
     # ------------------------------------------------------------------ diagnostics
+    def _kinetic_gravity(self) -> tuple[float, float]:
+        """(kinetic energy, gravity's potential relative to rest), J, from one pass."""
+        return kn.kinetic_gravity_energy(self._state.x, self._state.v, self._X, self._mass, self._g)
+
     def kinetic_energy(self) -> float:
-        return kn.kinetic_gravity_energy(self._state.x, self._state.v, self._X, self._mass, self._g)[0]
+        return self._kinetic_gravity()[0]
 
     def elastic_energy(self) -> float:
         """Elastic energy of the model at the current positions, J."""
@@ -789,7 +793,7 @@ class Simulation:
     def energy(self) -> float:
         """Kinetic + elastic + gravitational potential (relative to rest), J (the kinetic and the
         gravitational parts from one pass: the guard evaluates this at every snapshot)."""
-        ke, ug = kn.kinetic_gravity_energy(self._state.x, self._state.v, self._X, self._mass, self._g)
+        ke, ug = self._kinetic_gravity()
         e = ke + self.elastic_energy()
         if self.scene.forces.gravity is not None:
             e += ug

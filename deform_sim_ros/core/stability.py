@@ -56,7 +56,7 @@ _MEMO: dict[str, float] = {}
 _CACHE_VERSION = "omega_max-1"      # bump when the computation below changes
 
 
-def _cache_dir() -> Path | None:
+def _cache_dir() -> Path:
     """Where numba keeps its cache (NUMBA_CACHE_DIR, else this package's __pycache__): the set-up
     (``deform-sim warm``) fills both."""
     d = os.environ.get("NUMBA_CACHE_DIR")
@@ -75,21 +75,20 @@ def _cached(K, mass, free, arpack_max_dof) -> float:
     if key in _MEMO:
         return _MEMO[key]
     d = _cache_dir()
-    f = d / f"omega_max.{key}.txt" if d is not None else None
-    if f is not None:
-        try:
-            w = float(f.read_text())
-            if math.isfinite(w) and w >= 0:
-                _MEMO[key] = w
-                return w
-        except (OSError, ValueError):
-            pass
+    f = d / f"omega_max.{key}.txt"
+    try:
+        w = float(f.read_text())
+        if math.isfinite(w) and w >= 0:
+            _MEMO[key] = w
+            return w
+    except (OSError, ValueError):
+        pass
     t = time.perf_counter()
     w = _omega_max(K, mass, free, arpack_max_dof)
     if len(_MEMO) > 64:
         _MEMO.clear()
     _MEMO[key] = w
-    if f is not None and time.perf_counter() - t > 0.05:     # only solves worth a file
+    if time.perf_counter() - t > 0.05:                       # only solves worth a file
         try:                                  # written whole, then renamed: a reader never sees half
             d.mkdir(parents=True, exist_ok=True)
             tmp = f.with_name(f"{f.name}.{os.getpid()}.tmp")

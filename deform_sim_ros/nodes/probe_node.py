@@ -70,6 +70,7 @@ from __future__ import annotations
 
 import math
 import os
+import queue
 import sys
 import threading
 import time
@@ -278,7 +279,6 @@ class ProbeNode(Node):
         self._scene_sub = self._scene_timer = None
         self._scene_q = None
         if isinstance(self.model, MediatedContactModel) and p.mediated_prior_geometry:
-            import queue
             self._scene_q = queue.SimpleQueue()
             threading.Thread(target=self._scene_worker, name="probe_scene", daemon=True).start()
             self._scene_sub = self.create_subscription(String, "deformable/scene", self._on_scene, qos.SCENE)
