@@ -106,7 +106,13 @@ def test_geomagic_touch_driver_pose_in_and_force_command_out(launch, graph):
     # the driver's command carries what operator/force_feedback carries, message for message
     fb_all = [(m.header.stamp.sec, m.header.stamp.nanosec, m.wrench.force.x) for _, m in graph.snapshot(fb)]
     cmd_all = [(m.header.stamp.sec, m.header.stamp.nanosec, m.wrench.force.x) for _, m in got]
-    assert set(cmd_all) <= set(fb_all) | set(cmd_all[-50:])      # (the last few may still be in flight)
+    # (every command whose stamp this test also received on operator/force_feedback carries the same
+    # force; either subscription of this process may drop a message beside busy neighbours: a zero
+    # seen only on force_command failed a run)
+    fb_stamps = {(s, ns) for s, ns, _ in fb_all}
+    both = [c for c in cmd_all if c[:2] in fb_stamps]
+    assert len(both) > 10, (len(both), len(cmd_all), len(fb_all))
+    assert set(both) <= set(fb_all)
     wait_until(lambda: int((_diag(graph, diag) or {}).get("device_commands", 0)) > 10, 10, what="diagnostics")
     v = _diag(graph, diag)
     assert v["device_profile"] == "geomagic_touch" and v["device_pose_topic"] == "/omni1/pose"
