@@ -253,9 +253,11 @@ class Floor:
 
 
 class _Scheduled:
-    """A simulation without its adaptive bound, stepped with the substep counts ``schedule``
-    that the bound chose on the run from rest (what the guard + bound cost is measured against:
-    the substeps are the physics' need, the bound's cost is choosing them)."""
+    """The same simulation with its energy guard and adaptive bound off, stepped with the substep
+    counts ``schedule`` that the bound chose on the run from rest (what the guard + bound cost is
+    measured against: the substeps are the physics' need, the bound's cost is choosing them). The
+    same object as the timed step, so that both read the same arrays (two simulations of one scene
+    differ by a few per cent in where their arrays lie, more than the share measured)."""
 
     def __init__(self, sim: Simulation, schedule):
         self.sim, self.schedule = sim, list(schedule)
@@ -265,17 +267,23 @@ class _Scheduled:
 
     def step(self, n: int):
         sim = self.sim
-        end = sim.steps + n
-        while sim.steps < end:
-            k = len(self.schedule) - 1
-            while self.schedule[k][0] > sim.steps:
-                k -= 1
-            stop = end if k + 1 == len(self.schedule) else min(end, self.schedule[k + 1][0])
-            n_sub = self.schedule[k][1]
-            if n_sub != sim.substeps:
-                sim.substeps, sim.h = n_sub, sim.dt / n_sub
-                sim._kernel_tail = (n_sub, sim.h) + sim._kernel_tail[2:]
-            sim.step(stop - sim.steps)
+        guard, bound = sim._guard.enabled, sim.adaptive_bound
+        sim._guard.enabled, sim.adaptive_bound = False, False
+        try:
+            end = sim.steps + n
+            while sim.steps < end:
+                k = len(self.schedule) - 1
+                while self.schedule[k][0] > sim.steps:
+                    k -= 1
+                stop = end if k + 1 == len(self.schedule) else min(end, self.schedule[k + 1][0])
+                n_sub = self.schedule[k][1]
+                if n_sub != sim.substeps:
+                    sim.substeps, sim.h = n_sub, sim.dt / n_sub
+                    sim._kernel_tail = (n_sub, sim.h) + sim._kernel_tail[2:]
+                sim.step(stop - sim.steps)
+        finally:
+            sim._guard.enabled, sim.adaptive_bound = guard, bound
+            sim.reset()                          # back to the bound's rest substeps
 
 
 def _cpu_us_per_step(fn, n):
@@ -289,11 +297,8 @@ def measure(scene: str, n: int = 2000, repeats: int = 15) -> dict:
     steps; also the same simulation with the energy guard and the adaptive bound off (what they
     cost), the per-tick ``sim.step(1)`` and the agreement of the trajectories."""
     sim = Simulation(scene)
-    bare = Simulation(scene)
-    bare._guard.enabled = False
-    bare.adaptive_bound = False
     fl = Floor(sim)
-    sim.step(2), bare.step(2), fl.step(2)       # compile / load the caches
+    sim.step(2), fl.step(2)                      # compile / load the caches
     # the floor computes the same steps: one run of n from rest on both, the floor with the substep
     # counts the simulation's adaptive bound chose on it (reset returns the sim to its rest bound)
     sim.reset(), fl.reset()
@@ -307,7 +312,7 @@ def measure(scene: str, n: int = 2000, repeats: int = 15) -> dict:
     sim.reset()
     sim.step(n)                                  # the timed call: the same run, in one piece
     agree = float(np.max(np.abs(np.asarray(sim.positions) - fl.x)))
-    bare_run = _Scheduled(bare, schedule)
+    bare_run = _Scheduled(sim, schedule)
     rows = {"sim": [], "floor": [], "bare": [], "tick": []}
     for _ in range(repeats):
         for key, obj in (("floor", fl), ("sim", sim), ("bare", bare_run)):

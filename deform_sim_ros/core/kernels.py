@@ -331,8 +331,22 @@ def contact_response(x, v, x0, v0, h, i, nx, ny, nz, e, mus, muk, vth):
 @njit(cache=True, nogil=True, inline="always")
 def contact_response_at(x, v, i, x0x, x0y, x0z, v0x, v0y, v0z, h, nx, ny, nz, e, mus, muk, vth):
     """:func:`contact_response` with particle i's substep-start position x₀ (m) and velocity v₀
-    (m/s) given as numbers (the fused update of :func:`step_explicit` holds them in registers)."""
-    vx, vy, vz = v[i, 0], v[i, 1], v[i, 2]
+    (m/s) given as numbers."""
+    px, py, pz, vx, vy, vz = contact_response_v(v[i, 0], v[i, 1], v[i, 2], x0x, x0y, x0z, v0x, v0y, v0z, h,
+                                                nx, ny, nz, e, mus, muk, vth)
+    x[i, 0] = px
+    x[i, 1] = py
+    x[i, 2] = pz
+    v[i, 0] = vx
+    v[i, 1] = vy
+    v[i, 2] = vz
+
+
+@njit(cache=True, nogil=True, inline="always")
+def contact_response_v(vx, vy, vz, x0x, x0y, x0z, v0x, v0y, v0z, h, nx, ny, nz, e, mus, muk, vth):
+    """:func:`contact_response` on numbers: the velocity v (m/s) after the substep, the substep's
+    start x₀ (m), v₀ (m/s); returns the corrected (x, v) as six numbers (the fused update of
+    :func:`step_explicit` keeps a particle's state in registers and stores it once)."""
     vn = vx * nx + vy * ny + vz * nz
     vn0 = v0x * nx + v0y * ny + v0z * nz
     target = -e * vn0 if vn0 < -vth else 0.0
@@ -347,12 +361,7 @@ def contact_response_at(x, v, i, x0x, x0y, x0z, v0x, v0y, v0z, h, nx, ny, nz, e,
     nvx = vn_new * nx + scale * tx
     nvy = vn_new * ny + scale * ty
     nvz = vn_new * nz + scale * tz
-    x[i, 0] = x0x + h * nvx
-    x[i, 1] = x0y + h * nvy
-    x[i, 2] = x0z + h * nvz
-    v[i, 0] = nvx
-    v[i, 1] = nvy
-    v[i, 2] = nvz
+    return x0x + h * nvx, x0y + h * nvy, x0z + h * nvz, nvx, nvy, nvz
 
 
 @njit(cache=True, nogil=True)
@@ -379,9 +388,24 @@ def collider_params(prm, flg):
 
 @njit(cache=True, nogil=True, inline="always")
 def collide_particle(x, v, i, x0x, x0y, x0z, v0x, v0y, v0z, h, cp):
-    """Pole, then floor, for the free particle i after a substep of size h (s); (x0x, x0y, x0z) and
-    (v0x, v0y, v0z) its position (m) and velocity (m/s) at the substep's start; ``cp`` from
-    :func:`collider_params`.
+    """Pole, then floor, for the free particle i after a substep of size h (s)
+    (:func:`collide_v` on its row of x and v)."""
+    px, py, pz, vx, vy, vz = collide_v(x[i, 0], x[i, 1], x[i, 2], v[i, 0], v[i, 1], v[i, 2],
+                                       x0x, x0y, x0z, v0x, v0y, v0z, h, cp)
+    x[i, 0] = px
+    x[i, 1] = py
+    x[i, 2] = pz
+    v[i, 0] = vx
+    v[i, 1] = vy
+    v[i, 2] = vz
+
+
+@njit(cache=True, nogil=True, inline="always")
+def collide_v(px, py, pz, vx, vy, vz, x0x, x0y, x0z, v0x, v0y, v0z, h, cp):
+    """Pole, then floor, for a free particle at (px, py, pz) (m) with velocity (vx, vy, vz) (m/s)
+    after a substep of size h (s); (x0x, x0y, x0z) and (v0x, v0y, v0z) its position and velocity at
+    the substep's start; ``cp`` from :func:`collider_params`. Returns the corrected position and
+    velocity (six numbers: the caller stores them once).
 
     Pole: the vertical axis through ``prm[P_POLE_X:+2]``; a particle at horizontal distance
     d < ε is in contact, n = its horizontal offset / d (paper eqs. 12–14 replaced by impact
@@ -390,8 +414,8 @@ def collide_particle(x, v, i, x0x, x0y, x0z, v0x, v0y, v0z, h, cp):
     """
     (pole, eps, ax, ay, e, mus, muk, vth, paper, kk, bb, floor_, z0, fe, fmus, fmuk, fvth) = cp
     if pole:
-        ox = x[i, 0] - ax
-        oy = x[i, 1] - ay
+        ox = px - ax
+        oy = py - ay
         dist = math.sqrt(ox * ox + oy * oy)
         if not dist >= eps:                        # (NaN included, as a non-finite state is caught later)
             if dist > 1e-12:
@@ -401,26 +425,29 @@ def collide_particle(x, v, i, x0x, x0y, x0z, v0x, v0y, v0z, h, cp):
             if paper:
                 # paper eqs. 12–14 as printed: v_n = n(n·v), v_t = v − v_n, v ← k v_n + β v_t
                 # (while approaching; paper-notes: then projected back to the surface)
-                vn = v[i, 0] * nx + v[i, 1] * ny
+                vn = vx * nx + vy * ny
                 if vn < 0.0:
-                    tx, ty, tz = v[i, 0] - vn * nx, v[i, 1] - vn * ny, v[i, 2]
-                    v[i, 0] = kk * vn * nx + bb * tx
-                    v[i, 1] = kk * vn * ny + bb * ty
-                    v[i, 2] = bb * tz
+                    tx, ty, tz = vx - vn * nx, vy - vn * ny, vz
+                    vx = kk * vn * nx + bb * tx
+                    vy = kk * vn * ny + bb * ty
+                    vz = bb * tz
             else:
-                contact_response_at(x, v, i, x0x, x0y, x0z, v0x, v0y, v0z, h, nx, ny, 0.0, e, mus, muk, vth)
-            ox = x[i, 0] - ax                          # what is still inside: onto the surface
-            oy = x[i, 1] - ay
+                px, py, pz, vx, vy, vz = contact_response_v(vx, vy, vz, x0x, x0y, x0z, v0x, v0y, v0z, h,
+                                                            nx, ny, 0.0, e, mus, muk, vth)
+            ox = px - ax                               # what is still inside: onto the surface
+            oy = py - ay
             dist = math.sqrt(ox * ox + oy * oy)
             if dist < eps:
                 if dist > 1e-12:
                     nx, ny = ox / dist, oy / dist
-                x[i, 0] = ax + eps * nx
-                x[i, 1] = ay + eps * ny
-    if floor_ and not x[i, 2] >= z0:
-        contact_response_at(x, v, i, x0x, x0y, x0z, v0x, v0y, v0z, h, 0.0, 0.0, 1.0, fe, fmus, fmuk, fvth)
-        if x[i, 2] < z0:
-            x[i, 2] = z0
+                px = ax + eps * nx
+                py = ay + eps * ny
+    if floor_ and not pz >= z0:
+        px, py, pz, vx, vy, vz = contact_response_v(vx, vy, vz, x0x, x0y, x0z, v0x, v0y, v0z, h,
+                                                    0.0, 0.0, 1.0, fe, fmus, fmuk, fvth)
+        if pz < z0:
+            pz = z0
+    return px, py, pz, vx, vy, vz
 
 
 @njit(cache=True, nogil=True)
@@ -537,6 +564,7 @@ def step_explicit(method, n_steps, n_sub, h, xv, cst, X, mm, m_idx, m_par, b_idx
     d2max = prm[P_DMAX] * prm[P_DMAX]
     probe = flg[F_PROBE] != 0
     springs = flg[F_MODEL] == MODEL_SPRINGS
+    navier = flg[F_MODEL] == MODEL_NAVIER
     # prm[P_TIME] is read by the aero load only: set every substep where it is evaluated every
     # substep, else once per step (the slow forces set it at the step's start) to the value the
     # last substep would leave (the same numbers: a keyframe's prm does not change)
@@ -567,6 +595,8 @@ def step_explicit(method, n_steps, n_sub, h, xv, cst, X, mm, m_idx, m_par, b_idx
                 point_forces(x, v, f, mass, prm, flg)
                 if springs:
                     spring_forces(x, v, f, m_idx, m_par)
+                elif navier:                         # called directly: through elastic_forces' dispatch
+                    navier_forces(x, f, X, m_idx, m_par, prm[P_MU], prm[P_LM])  # the sphere's step was 4 % slower
                 else:
                     elastic_forces(x, f, X, m_idx, m_par, prm, flg)
                 if not slow:
@@ -586,14 +616,18 @@ def step_explicit(method, n_steps, n_sub, h, xv, cst, X, mm, m_idx, m_par, b_idx
                             vx = v0x + him * f[i, 0]
                             vy = v0y + him * f[i, 1]
                             vz = v0z + him * f[i, 2]
+                        px = x0x + h * vx
+                        py = x0y + h * vy
+                        pz = x0z + h * vz
+                        if inv_mass[i] != 0.0:
+                            px, py, pz, vx, vy, vz = collide_v(px, py, pz, vx, vy, vz, x0x, x0y, x0z,
+                                                               v0x, v0y, v0z, h, cp)
                         v[i, 0] = vx
                         v[i, 1] = vy
                         v[i, 2] = vz
-                        x[i, 0] = x0x + h * vx
-                        x[i, 1] = x0y + h * vy
-                        x[i, 2] = x0z + h * vz
-                        if inv_mass[i] != 0.0:
-                            collide_particle(x, v, i, x0x, x0y, x0z, v0x, v0y, v0z, h, cp)
+                        x[i, 0] = px
+                        x[i, 1] = py
+                        x[i, 2] = pz
                 elif fused and sub == n_sub - 1 and s == n_steps - 1:
                     # the update with the state check of the call's last step (see above)
                     for i in range(n):
