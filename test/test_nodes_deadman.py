@@ -132,3 +132,24 @@ def test_the_deadman_is_restarted_when_killed_and_exits_with_a_killed_probe_node
         assert any(m.wrench.force.z == 0.0 for _, m in graph.snapshot(rig.fb)[n0:]), "no zero after the kill"
     finally:
         stop.set()
+
+
+def test_the_deadman_profile_is_one_file_per_user_and_content(tmp_path):
+    """Every deadman start under LOCALHOST names the same profile file: nothing is left per start
+    (a child killed before its participant read a per-start file used to leave one behind), and a
+    file of that name holding other text is replaced, not trusted."""
+    from deform_sim_ros.ros import deadman
+
+    a = deadman.loopback_profile(str(tmp_path))
+    b = deadman.loopback_profile(str(tmp_path))
+    assert a == b and os.listdir(tmp_path) == [os.path.basename(a)]
+    with open(a) as f:
+        assert f.read() == deadman.LOOPBACK_UDP_PROFILE
+    with open(a, "w") as f:
+        f.write("<profiles/>")
+    assert deadman.loopback_profile(str(tmp_path)) == a and os.listdir(tmp_path) == [os.path.basename(a)]
+    with open(a) as f:
+        assert f.read() == deadman.LOOPBACK_UDP_PROFILE
+    env = deadman.child_environment({"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"})
+    assert env["FASTRTPS_DEFAULT_PROFILES_FILE"] == deadman.loopback_profile()
+    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SYSTEM_DEFAULT"

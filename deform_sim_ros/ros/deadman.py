@@ -120,8 +120,8 @@ LOOPBACK_UDP_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
 
 def child_environment(environ) -> dict:
     """The deadman's environment: ``environ`` with its DDS transports set to UDPv4 only (module
-    docstring, "Transport"); a profile file it needs is written and named in the result
-    (``FASTRTPS_DEFAULT_PROFILES_FILE``; the child deletes it once its participant exists)."""
+    docstring, "Transport"); a profile file it needs is named in the result
+    (``FASTRTPS_DEFAULT_PROFILES_FILE``, :func:`loopback_profile`)."""
     env = dict(environ)
     if (env.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp") not in ("", "rmw_fastrtps_cpp")
             or env.get("FASTRTPS_DEFAULT_PROFILES_FILE") or env.get("FASTDDS_DEFAULT_PROFILES_FILE")):
@@ -129,16 +129,41 @@ def child_environment(environ) -> dict:
     localhost = (env.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "").upper() == "LOCALHOST"
                  or (not env.get("ROS_AUTOMATIC_DISCOVERY_RANGE") and env.get("ROS_LOCALHOST_ONLY") == "1"))
     if localhost:
-        fd, path = tempfile.mkstemp(prefix="deform_sim_deadman_", suffix=".xml")
-        with os.fdopen(fd, "w") as f:
-            f.write(LOOPBACK_UDP_PROFILE)
-        env["FASTRTPS_DEFAULT_PROFILES_FILE"] = path
+        env["FASTRTPS_DEFAULT_PROFILES_FILE"] = loopback_profile()
         env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SYSTEM_DEFAULT"
         env.pop("ROS_LOCALHOST_ONLY", None)
         env.pop("FASTDDS_BUILTIN_TRANSPORTS", None)
     else:
         env["FASTDDS_BUILTIN_TRANSPORTS"] = "UDPv4"
     return env
+
+
+def loopback_profile(directory: str | None = None) -> str:
+    """The path of a file holding :data:`LOOPBACK_UDP_PROFILE`: one per user and content in the
+    temporary directory (its name carries the uid and the text's SHA-1), written once (whole, then
+    renamed) and shared by every deadman, so that none is left behind per start (a child killed
+    before its participant read a per-start file used to leave that file). A file of that name
+    that is not this user's or holds other text is replaced; where it cannot be, a file of this
+    start is used."""
+    import hashlib
+    directory = directory or tempfile.gettempdir()
+    key = hashlib.sha1(LOOPBACK_UDP_PROFILE.encode()).hexdigest()[:12]
+    path = os.path.join(directory, f"deform_sim_ros_deadman_{os.getuid()}_{key}.xml")
+    try:
+        if os.stat(path).st_uid == os.getuid():
+            with open(path) as f:
+                if f.read() == LOOPBACK_UDP_PROFILE:
+                    return path
+    except OSError:
+        pass
+    fd, tmp = tempfile.mkstemp(prefix="deform_sim_ros_deadman_", suffix=".xml", dir=directory)
+    with os.fdopen(fd, "w") as f:
+        f.write(LOOPBACK_UDP_PROFILE)
+    try:
+        os.replace(tmp, path)
+    except OSError:
+        return tmp
+    return path
 
 
 def _read(buf, i: int) -> float:
@@ -281,9 +306,6 @@ def child_main(fd, targets, frame_id, node_name, namespace, rate_hz, parent_pid)
         rclpy.init(args=[], signal_handler_options=SignalHandlerOptions.NO)    # SIGINT stays ignored
         node = Node(node_name, namespace=namespace or "/", use_global_arguments=False,
                     start_parameter_services=False, enable_rosout=False)
-        profile = os.environ.get("FASTRTPS_DEFAULT_PROFILES_FILE", "")
-        if os.path.basename(profile).startswith("deform_sim_deadman_"):
-            os.unlink(profile)                              # read by the participant: not needed any more
         types = {"wrench_stamped": WrenchStamped, "wrench": Wrench, "vector3": Vector3}
         pubs = [(node.create_publisher(types[k], t, qos.HAPTIC_PUB), k) for t, k in targets]
         enc = cdr.wrench_stamped_encoder(frame_id)
