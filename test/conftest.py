@@ -13,6 +13,11 @@
 - ``graph``: an in-process rclpy context + node on that domain, spun in a thread, with helpers
   to collect messages, publish and call services.
 
+At the end of the session the Fast DDS shared-memory segments that this session's processes left
+in /dev/shm (the tests SIGKILL and SIGSTOP nodes on purpose; a killed participant cannot remove
+its segment) are removed: those of this user, made since the session began, whose lock file no
+live process holds (:func:`remove_dead_dds_segments`).
+
 Waits are conditions with generous deadlines (discovery alone can take ~3 s here, and the box
 is a busy 2-core machine); no test asserts on elapsed time.
 """
@@ -30,6 +35,48 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
+SESSION_START = time.time()
+
+
+def remove_dead_dds_segments(since: float, shm_dir: str = "/dev/shm") -> int:
+    """Remove Fast DDS shared-memory segments left by dead processes: ``fastrtps_<16 hex>`` with
+    its ``_el`` lock file, owned by this user and modified at or after ``since`` (s since the
+    epoch), when an exclusive non-blocking flock on the lock file succeeds (a live participant
+    holds it shared for as long as its segment is open: Fast DDS's own ``fastdds shm clean`` tells
+    a zombie the same way). Ports (``fastrtps_port*``) are shared and left alone. Returns how
+    many segments were removed."""
+    import fcntl
+    import re
+    try:
+        names = os.listdir(shm_dir)
+    except OSError:
+        return 0
+    pattern = re.compile(r"fastrtps_[0-9a-f]{16}_el")
+    removed = 0
+    for name in names:
+        if not pattern.fullmatch(name):
+            continue
+        lock = os.path.join(shm_dir, name)
+        try:
+            st = os.stat(lock)
+            if st.st_uid != os.getuid() or st.st_mtime < since:
+                continue
+            with open(lock, "ab") as f:
+                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                for path in (lock[:-3], lock):
+                    try:
+                        os.remove(path)
+                    except OSError:
+                        pass
+            removed += 1
+        except OSError:
+            continue                          # held by a live process (or gone meanwhile)
+    return removed
+
+
+def pytest_sessionfinish(session, exitstatus):
+    if sys.platform.startswith("linux"):
+        remove_dead_dds_segments(SESSION_START - 1.0)
 
 
 def _domain_range() -> range:
