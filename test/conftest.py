@@ -74,22 +74,61 @@ def remove_dead_dds_segments(since: float, shm_dir: str = "/dev/shm") -> int:
     return removed
 
 
+def pytest_collection_modifyitems(config, items):
+    """Under pytest-xdist (``scripts/test.sh`` runs ``-n 2 --dist loadgroup``), the tests that put
+    nodes on a DDS graph (those using the ``ros_domain`` fixture: launch, graph, ros_env) form one
+    group, run one after another by one worker as in a serial run, and the ROS-free rest another,
+    run beside them by the second worker at a lower CPU priority (:func:`_lower_priority`): the
+    graph's timing sees what it sees in a serial run, and the idle core does the numerics."""
+    if not config.pluginmanager.hasplugin("xdist") or not getattr(config.option, "numprocesses", None):
+        return
+    for item in items:
+        group = "ros" if "ros_domain" in getattr(item, "fixturenames", ()) else "core"
+        item.add_marker(pytest.mark.xdist_group(group))
+
+
+CORE_NICENESS = 5     # the ROS-free worker beside the graph's: CFS weight 335 against 1024
+
+
+@pytest.fixture(autouse=True)
+def _lower_priority(request):
+    """In the worker of the ROS-free group (pytest-xdist), lower this process's priority once by
+    CORE_NICENESS: its numerics yield to the nodes of the other worker's tests."""
+    if (os.environ.get("PYTEST_XDIST_WORKER") and "ros_domain" not in request.fixturenames
+            and not getattr(_lower_priority, "done", False)):
+        _lower_priority.done = True
+        try:
+            os.nice(CORE_NICENESS)
+        except OSError:
+            pass
+    yield
+
+
 def pytest_sessionfinish(session, exitstatus):
-    if sys.platform.startswith("linux"):
+    if sys.platform.startswith("linux") and not os.environ.get("PYTEST_XDIST_WORKER"):   # once, at the very end
         remove_dead_dds_segments(SESSION_START - 1.0)
 
 
 def _domain_range() -> range:
     text = os.environ.get("DEFORM_SIM_TEST_DOMAINS", "")
     if not text:
-        return range(10, 100)
-    lo, _, hi = text.partition("-")
-    try:
-        r = range(int(lo), int(hi or lo) + 1)
-    except ValueError:
-        raise pytest.UsageError(f"DEFORM_SIM_TEST_DOMAINS={text!r}: allowed 'LO-HI', domain ids 0-232") from None
-    if not r or r.start < 0 or r.stop > 233:
-        raise pytest.UsageError(f"DEFORM_SIM_TEST_DOMAINS={text!r}: allowed 'LO-HI', domain ids 0-232")
+        r = range(10, 100)
+    else:
+        lo, _, hi = text.partition("-")
+        try:
+            r = range(int(lo), int(hi or lo) + 1)
+        except ValueError:
+            raise pytest.UsageError(f"DEFORM_SIM_TEST_DOMAINS={text!r}: allowed 'LO-HI', domain ids 0-232") from None
+        if not r or r.start < 0 or r.stop > 233:
+            raise pytest.UsageError(f"DEFORM_SIM_TEST_DOMAINS={text!r}: allowed 'LO-HI', domain ids 0-232")
+    # pytest-xdist: each worker keeps to a slice of its own (no two workers share a domain)
+    worker, count = os.environ.get("PYTEST_XDIST_WORKER", ""), int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    if worker.startswith("gw") and count > 1:
+        k, n = int(worker[2:]), len(r) // count
+        if n < 1:
+            raise pytest.UsageError(f"DEFORM_SIM_TEST_DOMAINS={text!r}: {len(r)} domains for {count} workers; "
+                                    "allowed: at least one per worker")
+        r = range(r.start + k * n, r.start + (k + 1) * n)
     return r
 
 

@@ -27,7 +27,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 PUBLISHER = textwrap.dedent('''
     """Publish N messages per topic once every topic has a subscriber; field x (or force.x) = i."""
-    import json, sys, time
+    import json, os, sys, time
     import rclpy
     from rclpy.node import Node
     from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -64,7 +64,7 @@ PUBLISHER = textwrap.dedent('''
 
 SUBSCRIBER = textwrap.dedent('''
     """Collect messages on the given topics until `count` arrived or `timeout_s`; write JSON."""
-    import json, sys, time
+    import json, os, sys, time
     import rclpy
     from rclpy.node import Node
     from rclpy.qos import QoSProfile
@@ -97,7 +97,12 @@ SUBSCRIBER = textwrap.dedent('''
     end = time.time() + spec.get("drain_s", 0.5)
     while time.time() < end:
         rclpy.spin_once(node, timeout_sec=0.05)
-    json.dump(got, open(spec["out"], "w"))
+    with open(spec["out"] + ".part", "w") as f:
+        json.dump(got, f)
+    os.replace(spec["out"] + ".part", spec["out"])
+    # done: leave without the interpreter's teardown of the DDS participant (once it did not
+    # return in 120 s after the whole file was written, and the test failed on this helper)
+    os._exit(0)
 ''')
 
 
