@@ -97,10 +97,14 @@ def _lower_priority(request):
     if (os.environ.get("PYTEST_XDIST_WORKER") and "ros_domain" not in request.fixturenames
             and not getattr(_lower_priority, "done", False)):
         _lower_priority.done = True
-        try:
-            os.nice(CORE_NICENESS)
-        except OSError:
-            pass
+        # every thread (the BLAS and numba pools started at import keep their own niceness on
+        # Linux); threads started later inherit the main thread's
+        for tid in os.listdir("/proc/self/task") if os.path.isdir("/proc/self/task") else [str(os.getpid())]:
+            try:
+                t = int(tid)
+                os.setpriority(os.PRIO_PROCESS, t, min(19, os.getpriority(os.PRIO_PROCESS, t) + CORE_NICENESS))
+            except (OSError, ValueError):
+                pass
     yield
 
 

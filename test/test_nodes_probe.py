@@ -89,7 +89,10 @@ def test_feedback_is_saturated_rotated_and_relayed_to_driver_topics(launch, grap
     # renders only from probe/local_model (none here); the mediated default renders its own model at
     # every pose, with the last wrench's force held, so a pose stamped after a wrench changed can
     # carry the force before it
+    # stale_timeout_s 0.5: a stall of this test's stream over the default 0.1 s beside a busy
+    # neighbour made a stale zero and a re-acquisition inside the steady phase
     p = launch("probe_node", params={"rotation_rpy": [0.0, 0.0, math.pi / 2], "max_force_n": 3.3,
+                                     "stale_timeout_s": 0.5,
                                      "max_force_rate_n_per_s": 1.0e5, "reacquire_force_rate_n_per_s": 1.0e5,
                                      "wrench_command_topic": "/touch/wrench_cmd",
                                      "vector3_command_topic": "/touch/force_cmd", "local_model_type": "tracking"})
