@@ -246,7 +246,9 @@ def test_probe_node_guard_and_rate_limit_are_live(launch, graph):
     ok, reason = params.set("max_speed_mps", 2.0)
     assert ok, reason
     t = stream(1.0, speed=0.1)
-    assert len([m for r, m in graph.snapshot(probe) if r > t + 0.1]) > 100
+    # accepted again (rejected, at most one came through): some of the ~450 sent after 0.1 s (a
+    # keep-one reader beside busy neighbours passed 92)
+    assert len([m for r, m in graph.snapshot(probe) if r > t + 0.1]) > 20
 
     # the rate limit: 2 N/s makes a 0 → 3 N step a ramp of ≤ 0.02 N per feedback (Δt capped at 10 ms);
     # the drop to zero when the input stops is not limited (removing force is the safe direction)

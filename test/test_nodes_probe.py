@@ -203,13 +203,18 @@ def test_clutch_lets_the_device_recentre_without_moving_the_probe(launch, graph)
     # continue from where the device was (0.0498 m): the probe starts where it was held and then
     # moves as the device moves (relative motion). Each probe pose carries its device pose's stamp,
     # so every one is checked against the pose it came from (the keep-one subscription may drop any).
+    # The anchor is the last device pose probe_node had taken when it re-engaged: beside busy
+    # neighbours it can be one of the stream's first (seen: the 9th), so it is inferred, the same for
+    # every probe pose (exact relative motion), and within the stream's first 0.2 s (0.002 m)
     rig.stream(0.5, pose_fn=lambda i: (0.0498 + 0.00002 * i, 0.0, 0.15), force_fn=lambda i: (0.0, 0.0, 1.0))
     time.sleep(0.2)
     after = [m for _, m in graph.snapshot(rig.probe)[n:]]
     assert len(after) > 100, "probe poses resume after re-engaging"
-    for m in after:
-        sent = rig.sent[m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec]
-        assert m.pose.position.x - held.x == pytest.approx(sent[0] - 0.0498, abs=1e-9)   # no jump, then relative
+    anchors = [rig.sent[m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec][0] - (m.pose.position.x - held.x)
+               for m in after]
+    assert max(anchors) - min(anchors) <= 1e-9, (min(anchors), max(anchors))     # relative motion, exactly
+    assert 0.0498 - 1e-9 <= anchors[0] <= 0.0498 + 0.002, anchors[0]
+    assert abs(after[0].pose.position.x - held.x) <= 0.002      # no jump (the device moved 0.0498 m meanwhile)
     assert after[-1].pose.position.x - held.x > 0.004                  # and it did move (5 mm sent)
     _stop_cleanly(p)
 
