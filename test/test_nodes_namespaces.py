@@ -144,7 +144,10 @@ def test_without_a_namespace_the_names_are_the_design_names(launch, graph):
                what="the services")
     time.sleep(1.0)
     assert topics() == expect
-    assert {n for n, _ in graph.node.get_node_names_and_namespaces()} >= {"sim_node", "probe_node",
-                                                                          "operator_demo"}
+    # the node names come with each participant's discovery data, which beside two busy neighbours
+    # reached this process after the topics (operator_demo ready, its name not yet listed): a wait
+    wait_until(lambda: {n for n, _ in graph.node.get_node_names_and_namespaces()} >= {"sim_node", "probe_node",
+                                                                                       "operator_demo"}, 60,
+               what="the node names sim_node, probe_node, operator_demo")
     assert all(ns == "/" for n, ns in graph.node.get_node_names_and_namespaces()
                if n in ("sim_node", "probe_node", "operator_demo"))
