@@ -188,6 +188,15 @@ def floor_navier(n_steps, n_sub, h, x, v, X, inv_mass, nv_e, nv_p, mu, lm, f, c)
                     x[i, d] += h * vd
 
 
+def _segment(schedule, steps: int, end: int):
+    """(last step of the run from ``steps`` with one substep count, that count): the schedule's
+    (first step, substeps) pair in force at ``steps``, up to its next pair or ``end``."""
+    k = len(schedule) - 1
+    while schedule[k][0] > steps:
+        k -= 1
+    return (end if k + 1 == len(schedule) else min(end, schedule[k + 1][0])), schedule[k][1]
+
+
 class Floor:
     """The minimal loop for one simulation's scene, on its own copy of the rest state."""
 
@@ -243,11 +252,7 @@ class Floor:
     def step(self, n: int):
         end = self.steps + n
         while self.steps < end:
-            k = len(self.schedule) - 1
-            while self.schedule[k][0] > self.steps:
-                k -= 1
-            stop = end if k + 1 == len(self.schedule) else min(end, self.schedule[k + 1][0])
-            n_sub = self.schedule[k][1]
+            stop, n_sub = _segment(self.schedule, self.steps, end)
             self._run(stop - self.steps, n_sub, self.dt / n_sub)
             self.steps = stop
 
@@ -272,11 +277,7 @@ class _Scheduled:
         try:
             end = sim.steps + n
             while sim.steps < end:
-                k = len(self.schedule) - 1
-                while self.schedule[k][0] > sim.steps:
-                    k -= 1
-                stop = end if k + 1 == len(self.schedule) else min(end, self.schedule[k + 1][0])
-                n_sub = self.schedule[k][1]
+                stop, n_sub = _segment(self.schedule, sim.steps, end)
                 if n_sub != sim.substeps:
                     sim.substeps, sim.h = n_sub, sim.dt / n_sub
                     sim._kernel_tail = (n_sub, sim.h) + sim._kernel_tail[2:]
