@@ -172,6 +172,24 @@ def ros_env(ros_domain) -> dict:
     return env
 
 
+def group_members(pgid: int) -> list[str]:
+    """'pid state ppid cmdline' of every process still in the process group (zombies included)."""
+    out = []
+    for d in os.listdir("/proc"):
+        if not d.isdigit():
+            continue
+        try:
+            stat = open(f"/proc/{d}/stat").read()
+            fields = stat[stat.rindex(")") + 2:].split()
+            if int(fields[2]) != pgid:
+                continue
+            cmd = open(f"/proc/{d}/cmdline").read().replace("\0", " ").strip()
+        except (OSError, ValueError):
+            continue
+        out.append(f"{d} {fields[0]} ppid {fields[1]} {cmd[:120]}")
+    return out
+
+
 def group_alive(pgid: int) -> bool:
     """Whether any process of the process group still exists."""
     try:

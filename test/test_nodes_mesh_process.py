@@ -14,7 +14,7 @@ from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from geometry_msgs.msg import PoseStamped  # noqa: E402
 from visualization_msgs.msg import Marker  # noqa: E402
 
-from conftest import group_alive, wait_until  # noqa: E402
+from conftest import group_alive, group_members, wait_until  # noqa: E402
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -176,4 +176,7 @@ def test_a_killed_mesh_process_is_replaced_and_a_stopped_one_does_not_hang_shutd
     print(f"\nphysics thread CPU share: before {base:.3f}, while replaced {replaced:.3f}, while frozen {frozen:.3f}")
     os.kill(p.pid, signal.SIGINT)
     assert p.proc.wait(timeout=30) == 0, p.text()[-3000:]
-    wait_until(lambda: not group_alive(p.pid), 10, what="the stopped mesh process to be ended")
+    try:
+        wait_until(lambda: not group_alive(p.pid), 10, what="the stopped mesh process to be ended")
+    except AssertionError as e:
+        raise AssertionError(f"{e}; still in the group: {group_members(p.pid)}") from None

@@ -226,10 +226,13 @@ def test_teleports_wrong_frames_and_bad_quaternions_never_reach_the_probe(launch
     rig.connected(p)
     home = (0.0, 0.0, 0.15)
     rig.stream(0.5, pose_fn=lambda i: home)
-    # 1. a far-future header stamp (the old guard took Δt from stamps: 1000 s licensed 2 km)
-    far = _pose(0.3, 0.0, 0.15, stamp_ns=rig.t_ns + 1000 * 1_000_000_000)
-    rig.pose_pub.publish(far)
-    time.sleep(0.05)
+    # 1. a far-future header stamp (the old guard took Δt from stamps: 1000 s licensed 2 km), three
+    #    times 20 ms apart: probe_node's keep-one reader lost the only one once beside a busy neighbour
+    for _ in range(3):
+        far = _pose(0.3, 0.0, 0.15, stamp_ns=rig.t_ns + 1000 * 1_000_000_000)
+        rig.pose_pub.publish(far)
+        time.sleep(0.02)
+    time.sleep(0.03)
     # 2. wrong frame and non-unit quaternions, five of each, at the home position
     for _ in range(5):
         m = _pose(*home, stamp_ns=rig.t_ns)
@@ -271,7 +274,7 @@ def test_teleports_wrong_frames_and_bad_quaternions_never_reach_the_probe(launch
     wait_until(lambda: int((rig.diag_values() or {}).get("rejected_frame", 0)) >= 1, 10, what="frame count")
     v = rig.diag_values()
     assert 1 <= int(v["rejected_frame"]) <= 5 and 1 <= int(v["rejected_quaternion"]) <= 10, v
-    assert int(v["rejected_jump"]) >= 1 and int(v["reacquired_poses"]) > 100
+    assert 1 <= int(v["rejected_jump"]) <= 3 and int(v["reacquired_poses"]) > 100, v
     log = p.text()
     assert log.count("rejected (frame)") == 1 and log.count("rejected (quaternion)") == 1   # once per cause
     _stop_cleanly(p)

@@ -129,7 +129,7 @@ class MeshProcess:
         self._proc.join(timeout)
         if self._proc.is_alive():
             self._proc.kill()                 # SIGKILL also ends a stopped process
-            self._proc.join(1.0)
+            self._proc.join(5.0)              # reaped here, not left to whoever inherits it
         if not t.is_alive():
             self._conn.close()
 
