@@ -415,7 +415,7 @@ def bench_transport(b: Bench, env, log_dir, seconds, scene, record=True):
                       depth=0.005, period=1.0, stroke_angle=0.3) for k in ("press", "stroke")]
     procs = [_start("sim_node", {"scene": scene, "mesh_rate_hz": 30.0}, env, log_dir),
              _start("probe_node", {"max_force_n": 20.0, **EXTRA_PROBE_PARAMS}, env, log_dir)]   # the ceiling: the model, not a device limit
-    from deform_sim_ros.nodes.probe_node import avoid_shared_memory_stalls
+    from deform_sim_ros.ros.transport import avoid_shared_memory_stalls
     echo_env = dict(env)
     avoid_shared_memory_stalls(echo_env)                    # the echo's transport is probe_node's
     echo = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), "--echo-node"], env=echo_env,

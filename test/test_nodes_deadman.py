@@ -134,22 +134,49 @@ def test_the_deadman_is_restarted_when_killed_and_exits_with_a_killed_probe_node
         stop.set()
 
 
-def test_the_deadman_profile_is_one_file_per_user_and_content(tmp_path):
-    """Every deadman start under LOCALHOST names the same profile file: nothing is left per start
-    (a child killed before its participant read a per-start file used to leave one behind), and a
-    file of that name holding other text is replaced, not trusted."""
-    from deform_sim_ros.ros import deadman
+def test_the_udp_profile_is_one_file_per_user_and_content(tmp_path):
+    """Every start under LOCALHOST names the same profile file: nothing is left per start (a child
+    killed before its participant read a per-start file used to leave one behind), and a file of
+    that name holding other text is replaced, not trusted."""
+    from deform_sim_ros.ros import transport
 
-    a = deadman.loopback_profile(str(tmp_path))
-    b = deadman.loopback_profile(str(tmp_path))
+    a = transport.loopback_profile(str(tmp_path))
+    b = transport.loopback_profile(str(tmp_path))
     assert a == b and os.listdir(tmp_path) == [os.path.basename(a)]
     with open(a) as f:
-        assert f.read() == deadman.LOOPBACK_UDP_PROFILE
+        assert f.read() == transport.LOOPBACK_UDP_PROFILE
     with open(a, "w") as f:
         f.write("<profiles/>")
-    assert deadman.loopback_profile(str(tmp_path)) == a and os.listdir(tmp_path) == [os.path.basename(a)]
+    assert transport.loopback_profile(str(tmp_path)) == a and os.listdir(tmp_path) == [os.path.basename(a)]
     with open(a) as f:
-        assert f.read() == deadman.LOOPBACK_UDP_PROFILE
-    env = deadman.child_environment({"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"})
-    assert env["FASTRTPS_DEFAULT_PROFILES_FILE"] == deadman.loopback_profile()
+        assert f.read() == transport.LOOPBACK_UDP_PROFILE
+    env = transport.udp_only_environment({"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"})
+    assert env["FASTRTPS_DEFAULT_PROFILES_FILE"] == transport.loopback_profile()
     assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SYSTEM_DEFAULT"
+
+
+def test_nodes_go_udp_only_and_give_a_child_its_transports_back():
+    """avoid_shared_memory_stalls (sim_node, probe_node): UDPv4 by the profile under LOCALHOST, by
+    FASTDDS_BUILTIN_TRANSPORTS under the other ranges; it returns the former values (a child that
+    sets them has the caller's transports back); a user's choice or another RMW is kept."""
+    from deform_sim_ros.ros import transport
+
+    env = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "ROS_DOMAIN_ID": "7"}
+    back = transport.avoid_shared_memory_stalls(env)
+    assert env == {"ROS_AUTOMATIC_DISCOVERY_RANGE": "SYSTEM_DEFAULT", "ROS_DOMAIN_ID": "7",
+                   "FASTRTPS_DEFAULT_PROFILES_FILE": transport.loopback_profile()}
+    assert back == {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "FASTRTPS_DEFAULT_PROFILES_FILE": None}
+    env.update(back)
+    assert {k: v for k, v in env.items() if v is not None} == {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
+                                                              "ROS_DOMAIN_ID": "7"}
+    env = {"ROS_LOCALHOST_ONLY": "1"}
+    assert transport.avoid_shared_memory_stalls(env) == {"ROS_LOCALHOST_ONLY": "1", "FASTRTPS_DEFAULT_PROFILES_FILE": None,
+                                                         "ROS_AUTOMATIC_DISCOVERY_RANGE": None}
+    env = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"}
+    assert transport.avoid_shared_memory_stalls(env) == {"FASTDDS_BUILTIN_TRANSPORTS": None}
+    assert env["FASTDDS_BUILTIN_TRANSPORTS"] == "UDPv4"
+    for mine in ({"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "FASTDDS_BUILTIN_TRANSPORTS": "DEFAULT"},
+                 {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "FASTRTPS_DEFAULT_PROFILES_FILE": "/my.xml"},
+                 {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "RMW_IMPLEMENTATION": "rmw_cyclonedds_cpp"}):
+        env = dict(mine)
+        assert transport.avoid_shared_memory_stalls(env) == {} and env == mine

@@ -280,14 +280,29 @@ def test_teleports_wrong_frames_and_bad_quaternions_never_reach_the_probe(launch
     _stop_cleanly(p)
 
 
+# a device as a driver is: one process that publishes its pose at 500 Hz (main thread) and takes the
+# feedback (an executor thread); it prints "pressed" when it first feels the press and the
+# monotonic time of each fall of the force to zero
 _OPERATOR_SCRIPT = """
-import sys, time
+import sys, threading, time
 import rclpy
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PoseStamped, WrenchStamped
 from rclpy.qos import QoSProfile
+from deform_sim_ros.ros import qos
 rclpy.init()
 node = rclpy.create_node("freeze_operator")
 pub = node.create_publisher(PoseStamped, "/operator/pose", QoSProfile(depth=100))
+last = [0.0, False]
+def on_feedback(w):
+    z = w.wrench.force.z
+    if z == 0.0 and last[0] > 0.1:
+        print(f"zero {time.monotonic():.6f}", flush=True)
+    if z > 0.5 and not last[1]:
+        last[1] = True
+        print("pressed", flush=True)
+    last[0] = z
+node.create_subscription(WrenchStamped, "/operator/force_feedback", on_feedback, qos.HAPTIC_SUB)
+threading.Thread(target=rclpy.spin, args=(node,), daemon=True).start()
 m = PoseStamped()
 m.header.frame_id = "device"
 m.pose.orientation.w = 1.0
@@ -306,13 +321,14 @@ def test_the_stale_zero_arrives_within_the_timeout_in_every_freeze_of_sim_node(l
     """SIGSTOP sim_node 20 times while the probe presses the sphere. In every freeze probe_node
     sends the zero feedback within stale_timeout_s + 20 ms of the SIGSTOP (its stamp: the
     operator pose's it answered, or probe_node's clock from the watchdog; same host), and it
-    arrives at this test's subscriber (the device) within that time, every time.
+    arrives at the device's process (which publishes its pose meanwhile) within that time, every time.
 
-    What holds probe_node for a whole freeze in about 1 of 50 (docs/nodes.md, "Freezes of
-    sim_node"): its publish of probe/pose into sim_node's shared-memory port waits for the port's
-    mutex, held by the stopped process, with the GIL held (rmw_fastrtps's LOCALHOST range always
-    adds shared memory). Then its deadman (ros/deadman.py, a process of its own on UDP) sends
-    the zero: on time in every freeze."""
+    What held probe_node for a whole freeze in about 1 of 50 while both were on shared memory
+    (docs/nodes.md, "Freezes of sim_node"): its publish of probe/pose into sim_node's port waited
+    for the port's mutex, held by the stopped process, with the GIL held; and what held this
+    test's device-side process in 1 of 20 (its publish into probe_node's port, held by a sim_node
+    stopped mid-send). sim_node and probe_node are now on UDPv4 only (ros/transport.py): no port of
+    theirs to hold. probe_node's deadman (ros/deadman.py) stays on, as for a real device."""
     import os
 
     stale = 0.1
@@ -333,7 +349,7 @@ def test_the_stale_zero_arrives_within_the_timeout_in_every_freeze_of_sim_node(l
     wait_until(lambda: deadman_readers() == "1", 60, what="probe_node's deadman matched to this device")
     op = launch("freeze_operator", argv=[sys.executable, "-c", _OPERATOR_SCRIPT])
     op.wait_for_log("ready", 60)
-    sent, arrived, late, behind = [], [], [], []
+    sent, arrived, late, behind, stops = [], [], [], [], []
     from deform_sim_ros.ros import cdr
 
     def last_wrench_ns(before_ns):
@@ -357,27 +373,40 @@ def test_the_stale_zero_arrives_within_the_timeout_in_every_freeze_of_sim_node(l
         last = graph.snapshot(fb)[-20:]
         return len(last) == 20 and all(m.wrench.force.z > 0.5 for _, m in last) and \
             time.monotonic() - last[-1][0] < 0.05
+    op.wait_for_log("pressed", 60)                            # the device's feedback is matched
     for i in range(20):
         wait_until(pressing, 60, what=f"feedback of the press before freeze {i} (so far {sent})")
         n0 = len(fb) - 1                                       # a non-zero feedback (pressing())
         t_wall = time.time_ns()
         t_mono = time.monotonic()
         os.kill(sim.pid, signal.SIGSTOP)
+        stops.append(t_mono)
         time.sleep(0.4)
         os.kill(sim.pid, signal.SIGCONT)
         wait_until(lambda: any(m.wrench.force.z == 0.0 for _, m in graph.snapshot(fb)[n0:]), 30,
                    what=f"the zero feedback of freeze {i} at this receiver")
         seq = graph.snapshot(fb)[n0:]
         j = next(j for j, (_, m) in enumerate(seq) if m.wrench.force.z == 0.0)
-        assert j > 0 and seq[j - 1][1].wrench.force.z > 0.5   # the answer to the last wrench, then the zero
+        # the answer to the last wrench, then the zero: no ramp down between (the feedback in the
+        # stale 0.1 s follows the local model, 0.49 N after a press of > 0.5 N was seen once)
+        press = min(m.wrench.force.z for _, m in graph.snapshot(fb)[max(0, n0 - 19):n0 + 1])
+        assert j > 0 and seq[j - 1][1].wrench.force.z > 0.5 * press, (seq[j - 1][1].wrench.force.z, press)
         st = seq[j][1].header.stamp
         sent.append((st.sec * 1_000_000_000 + st.nanosec - t_wall) * 1e-9)
         arrived.append(seq[j][0] + wall_minus_mono - t_wall * 1e-9)
         late.append(max((d for t, d in list(wakes) if t_mono <= t <= t_mono + stale + 0.1), default=0.0))
         # the watchdog's clock starts at the last wrench, which a starved sim_node sent before the SIGSTOP
         behind.append((t_wall - last_wrench_ns(t_wall)) * 1e-9)
+    # the device's process: the first fall to zero after each SIGSTOP
+    def device_zeros():
+        return [float(ln.split()[1]) for ln in op.text().splitlines() if ln.startswith("zero ")]
+    wait_until(lambda: any(z >= stops[-1] for z in device_zeros()), 30, what="the device's last zero")
+    zs = device_zeros()
+    ends = stops[1:] + [math.inf]
+    at_device = [min((z for z in zs if t <= z < e), default=math.inf) - t for t, e in zip(stops, ends)]
     stop.set()
     print("SIGSTOP → zero feedback sent (its stamp), s:", " ".join(f"{x:.4f}" for x in sent))
+    print("SIGSTOP → zero at the device's process, s:", " ".join(f"{x:.4f}" for x in at_device))
     print("SIGSTOP → zero feedback arrived here, s:", " ".join(f"{x:.4f}" for x in arrived))
     print("worst 1 ms sleep overshoot in each freeze (calibration), s:", " ".join(f"{x:.4f}" for x in late))
     # none early (a wrench can be a few ms older than the SIGSTOP), every one on time: 20 ms, plus
@@ -388,10 +417,13 @@ def test_the_stale_zero_arrives_within_the_timeout_in_every_freeze_of_sim_node(l
     on_time = [x <= stale + 0.020 + d for x, d in zip(sent, late)]
     print(f"zero sent on time in {sum(on_time)} of {len(on_time)} freezes")
     assert all(on_time), list(zip(sent, late))
-    # arrival at this test process: it sits on shared memory beside the frozen sim_node, where a
-    # send into the stopped process's port can hold it as it held probe_node (docs/nodes.md); that
-    # device-side stall is not fixed here, so one late arrival in 20 is allowed (seen once in 5 clean runs)
-    assert sum(a <= stale + 0.020 + d for a, d in zip(arrived, late)) >= 19, list(zip(arrived, late))
+    # and it reached the device's process on time in every freeze, while that process published its
+    # pose to probe_node (a publish into probe_node's shared-memory port, held by a sim_node stopped
+    # mid-send, held it 0.40–0.80 s in 1 to 3 of 20 freezes before sim_node and probe_node were on
+    # UDPv4 only). The arrival at this test's process is printed, not asserted: its one executor
+    # also takes sim_node's 1 kHz wrenches and is a second worker's neighbour (0.13–0.30 s behind in
+    # 5 of 20 freezes once, with the device on time in all 20).
+    assert all(a <= stale + 0.020 + d for a, d in zip(at_device, late)), list(zip(at_device, late))
     op.stop()
     _stop_cleanly(p)
     _stop_cleanly(sim)

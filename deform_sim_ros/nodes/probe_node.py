@@ -89,6 +89,7 @@ from ..ros.feedback import ForceShaper
 from ..ros.local_model import LOCAL_MODEL_FIELDS, LocalContactModel, MediatedContactModel, surface_prior
 from ..ros.pose_guard import PoseGuard
 from ..ros.deadman import Deadman, close_in_background
+from ..ros.transport import avoid_shared_memory_stalls
 from ..ros.quiet_log import QuietLog
 from ..ros.reacquire import Reacquisition, device_step
 from ..ros.rate import RateLoop
@@ -702,31 +703,8 @@ class ProbeNode(Node):
         self.pub_diag.publish(arr)
 
 
-def avoid_shared_memory_stalls(environ=None) -> bool:
-    """Use Fast DDS's UDP transport only, unless the environment chose its transports.
-
-    Why: a publish to a peer's shared-memory port takes that port's interprocess mutex; a peer
-    stopped (SIGSTOP, a debugger, a stalled VM) while holding it blocks the publish until it
-    resumes, and rclpy holds the GIL through the publish, so every thread of this process stops
-    with it — the stale watchdog included: the last force stood for the whole freeze. Caught in
-    2 of 60 SIGSTOPs of sim_node (py-spy: ``Publisher.publish`` of probe/pose in
-    ``SharedMemManager::Port::try_push`` → ``interprocess_mutex::lock``). A UDP send on loopback
-    never waits for the receiver. Set ``FASTDDS_BUILTIN_TRANSPORTS`` (e.g. ``DEFAULT``) to choose
-    otherwise. Returns whether it set it.
-
-    Only under the SUBNET / SYSTEM_DEFAULT discovery ranges: under
-    ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` rmw_fastrtps (Jazzy, participant.cpp) replaces the
-    built-in transports by shared memory + UDPv4 and this variable has no effect; there the
-    deadman (ros/deadman.py), a process of its own on UDP, sends the zero a held probe_node cannot."""
-    env = os.environ if environ is None else environ
-    if env.get("FASTDDS_BUILTIN_TRANSPORTS") or env.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp") != "rmw_fastrtps_cpp":
-        return False
-    env["FASTDDS_BUILTIN_TRANSPORTS"] = "UDPv4"
-    return True
-
-
 def main():
-    avoid_shared_memory_stalls()
+    avoid_shared_memory_stalls()            # UDPv4 only: no stopped peer can hold a publish (ros/transport.py)
     main_exit(ProbeNode)
 
 

@@ -740,17 +740,16 @@ _CHILD_ENV: dict = {}      # environment the mesh process gets back (main(): its
 
 
 def main():
-    """sim_node on Fast DDS's UDP transport only (unless FASTDDS_BUILTIN_TRANSPORTS is set), as
-    probe_node: a process killed or stopped inside a publish into a shared-memory port keeps that
-    port's mutex, and every other publisher into it waits — sim_node's physics thread, which holds
-    the GIL through ``publish()``, for as long (seen with its own mesh process: SIGSTOPped, no
-    wrench left sim_node until SIGCONT; SIGKILLed mid-publish, one publish per second, Fast DDS's
-    port health check, for a minute). A loopback UDP send never waits for its receiver. The mesh
-    process keeps the default transports (shared memory for a large Marker): a stopped one can
-    then hold only other shared-memory publishers, never the physics."""
-    from .probe_node import avoid_shared_memory_stalls
-    if avoid_shared_memory_stalls():
-        _CHILD_ENV["FASTDDS_BUILTIN_TRANSPORTS"] = None
+    """sim_node on Fast DDS's UDPv4 transport only, as probe_node (ros/transport.py): a process
+    stopped or killed inside a publish into a shared-memory port keeps that port's mutex, and every
+    other publisher into it waits — sim_node's physics thread, which holds the GIL through
+    ``publish()``, for as long (seen with its own mesh process: SIGSTOPped, no wrench left sim_node
+    until SIGCONT; SIGKILLed mid-publish, one publish per second, Fast DDS's port health check, for
+    a minute). A loopback UDP send never waits for its receiver. The mesh process gets the caller's
+    transports back (shared memory for a large Marker): a stopped one can then hold only other
+    shared-memory publishers, never the physics."""
+    from ..ros.transport import avoid_shared_memory_stalls
+    _CHILD_ENV.update(avoid_shared_memory_stalls())
     main_exit(SimNode)
 
 

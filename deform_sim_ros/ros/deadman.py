@@ -2,15 +2,12 @@
 
 Why. probe_node's stale watchdog zeroes the feedback when its *inputs* go silent, but it runs in
 probe_node's interpreter: when that process stops, so does the watchdog, and the device keeps the
-last force it was sent. One way it stops is a frozen neighbour. Under
-``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` rmw_fastrtps (Jazzy, ``participant.cpp``) replaces the
-built-in transports by its own pair, shared memory and UDPv4, whatever ``FASTDDS_BUILTIN_TRANSPORTS``
-says; a publish of probe/pose into sim_node's shared-memory port takes that port's interprocess
-mutex, and a sim_node stopped (SIGSTOP, a debugger, a stalled VM) while holding it blocks the
-publish until it resumes — with the GIL held by rclpy, so every thread of probe_node waits
-(py-spy: ``Publisher.publish`` → ``SharedMemTransport::send`` → ``Port::try_push`` →
-``interprocess_mutex::lock``; 4 of 400 SIGSTOPs of sim_node held probe_node 0.40–0.63 s). Others
-are probe_node stopped or starved itself. This process is the answer for all of them: it has its
+last force it was sent. It stops when it is stopped (SIGSTOP, a debugger), starved of CPU, or
+held by a neighbour: a publish into a stopped peer's shared-memory port waits on that port's mutex
+with the GIL held (py-spy: ``Publisher.publish`` → ``SharedMemTransport::send`` →
+``Port::try_push`` → ``interprocess_mutex::lock``; 4 of 400 SIGSTOPs of sim_node held probe_node
+0.40–0.63 s while both were on shared memory). probe_node is now on UDPv4 only (ros/transport.py),
+which removes that cause unless the user chose shared memory; the others remain. This process is the answer for all of them: it has its
 own interpreter and DDS participant, and it publishes a zero command on the device's topics when
 probe_node should have zeroed it by its own rule and has not run to do so: the same promise as
 the watchdog's (zero within ``stale_timeout_s`` of the input going silent), kept by a process
@@ -54,12 +51,9 @@ read of a float is excluded by reading it twice.
 Transport. The deadman never uses shared memory: a probe_node stopped in the middle of a publish
 into the *device's* port holds that port's mutex, and every other shared-memory sender to the
 device — the deadman too — waits on it (seen: 1 of 150 SIGSTOPs of probe_node held the deadman's
-zero 0.4 s). :func:`child_environment` gives the child UDPv4 only: under
-``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` (where rmw_fastrtps would add shared memory) a Fast DDS
-profile with one UDPv4 transport bound to 127.0.0.1, unicast discovery to 127.0.0.1 and no
-multicast — the same reach as LOCALHOST — with the range left to that profile
-(``SYSTEM_DEFAULT``); under any other range ``FASTDDS_BUILTIN_TRANSPORTS=UDPv4``. A user's own
-Fast DDS profile, or another RMW, is left as it is.
+zero 0.4 s). :func:`ros.transport.udp_only_environment` gives the child UDPv4 only (under
+``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` a loopback-only Fast DDS profile; probe_node itself is
+on UDPv4 too, ros/transport.py). A user's own Fast DDS profile, or another RMW, is left as it is.
 
 The child ignores SIGINT (probe_node decides when it stops; a Ctrl-C reaches the whole group).
 It ends when probe_node closes its stdin, exits or is killed (its stdin reaches end of file; the
@@ -80,90 +74,11 @@ import tempfile
 import threading
 import time
 
+from .transport import udp_only_environment
+
 PARENT_CHECK_S = 0.5         # the child looks for its parent at least this often
 BLOCK = struct.Struct("<7d")
 KINDS = ("wrench_stamped", "wrench", "vector3")
-
-
-# one UDPv4 transport on the loopback interface, discovery by unicast to 127.0.0.1 (32 participant
-# ports, as rmw_fastrtps's LOCALHOST range), no multicast locator, no shared memory
-LOOPBACK_UDP_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
-<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
-  <transport_descriptors>
-    <transport_descriptor>
-      <transport_id>deadman_udp_loopback</transport_id>
-      <type>UDPv4</type>
-      <interfaceWhiteList><address>127.0.0.1</address></interfaceWhiteList>
-      <maxInitialPeersRange>32</maxInitialPeersRange>
-    </transport_descriptor>
-  </transport_descriptors>
-  <participant profile_name="deform_sim_ros_deadman" is_default_profile="true">
-    <rtps>
-      <userTransports><transport_id>deadman_udp_loopback</transport_id></userTransports>
-      <useBuiltinTransports>false</useBuiltinTransports>
-      <builtin>
-        <metatrafficUnicastLocatorList>
-          <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
-        </metatrafficUnicastLocatorList>
-        <initialPeersList>
-          <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
-        </initialPeersList>
-      </builtin>
-      <defaultUnicastLocatorList>
-        <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
-      </defaultUnicastLocatorList>
-    </rtps>
-  </participant>
-</profiles>
-"""
-
-
-def child_environment(environ) -> dict:
-    """The deadman's environment: ``environ`` with its DDS transports set to UDPv4 only (module
-    docstring, "Transport"); a profile file it needs is named in the result
-    (``FASTRTPS_DEFAULT_PROFILES_FILE``, :func:`loopback_profile`)."""
-    env = dict(environ)
-    if (env.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp") not in ("", "rmw_fastrtps_cpp")
-            or env.get("FASTRTPS_DEFAULT_PROFILES_FILE") or env.get("FASTDDS_DEFAULT_PROFILES_FILE")):
-        return env
-    localhost = (env.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "").upper() == "LOCALHOST"
-                 or (not env.get("ROS_AUTOMATIC_DISCOVERY_RANGE") and env.get("ROS_LOCALHOST_ONLY") == "1"))
-    if localhost:
-        env["FASTRTPS_DEFAULT_PROFILES_FILE"] = loopback_profile()
-        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SYSTEM_DEFAULT"
-        env.pop("ROS_LOCALHOST_ONLY", None)
-        env.pop("FASTDDS_BUILTIN_TRANSPORTS", None)
-    else:
-        env["FASTDDS_BUILTIN_TRANSPORTS"] = "UDPv4"
-    return env
-
-
-def loopback_profile(directory: str | None = None) -> str:
-    """The path of a file holding :data:`LOOPBACK_UDP_PROFILE`: one per user and content in the
-    temporary directory (its name carries the uid and the text's SHA-1), written once (whole, then
-    renamed) and shared by every deadman, so that none is left behind per start (a child killed
-    before its participant read a per-start file used to leave that file). A file of that name
-    that is not this user's or holds other text is replaced; where it cannot be, a file of this
-    start is used."""
-    import hashlib
-    directory = directory or tempfile.gettempdir()
-    key = hashlib.sha1(LOOPBACK_UDP_PROFILE.encode()).hexdigest()[:12]
-    path = os.path.join(directory, f"deform_sim_ros_deadman_{os.getuid()}_{key}.xml")
-    try:
-        if os.stat(path).st_uid == os.getuid():
-            with open(path) as f:
-                if f.read() == LOOPBACK_UDP_PROFILE:
-                    return path
-    except OSError:
-        pass
-    fd, tmp = tempfile.mkstemp(prefix="deform_sim_ros_deadman_", suffix=".xml", dir=directory)
-    with os.fdopen(fd, "w") as f:
-        f.write(LOOPBACK_UDP_PROFILE)
-    try:
-        os.replace(tmp, path)
-    except OSError:
-        return tmp
-    return path
 
 
 def _read(buf, i: int) -> float:
@@ -209,7 +124,7 @@ class Deadman:
                 "--namespace", namespace or "/", "--rate", repr(rate_hz)]
         for topic, kind in targets:
             argv += ["--target", f"{kind}:{topic}"]
-        env = child_environment(os.environ)
+        env = udp_only_environment(os.environ)
         here = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
         env["PYTHONPATH"] = here + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
         self._proc = subprocess.Popen(argv, stdin=subprocess.PIPE, pass_fds=(self._fd,), env=env)
