@@ -7,11 +7,11 @@ held by a neighbour: a publish into a stopped peer's shared-memory port waits on
 with the GIL held (py-spy: ``Publisher.publish`` → ``SharedMemTransport::send`` →
 ``Port::try_push`` → ``interprocess_mutex::lock``; 4 of 400 SIGSTOPs of sim_node held probe_node
 0.40–0.63 s while both were on shared memory). probe_node is now on UDPv4 only (ros/transport.py),
-which removes that cause unless the user chose shared memory; the others remain. This process is the answer for all of them: it has its
-own interpreter and DDS participant, and it publishes a zero command on the device's topics when
-probe_node should have zeroed it by its own rule and has not run to do so: the same promise as
-the watchdog's (zero within ``stale_timeout_s`` of the input going silent), kept by a process
-that a stuck probe_node does not hold.
+which removes that cause unless the user chose shared memory; the others remain. This process is
+the answer for all of them: it has its own interpreter and DDS participant, and it publishes a
+zero command on the device's topics when probe_node should have zeroed it by its own rule and has
+not run to do so: the same promise as the watchdog's (zero within ``stale_timeout_s`` of the input
+going silent), kept by a process that a stuck probe_node does not hold.
 
 Protocol: a 56-byte block of shared memory, seven float64, times in time.monotonic() s
 (CLOCK_MONOTONIC is one clock for every process of the host). The block is a file in /dev/shm,
